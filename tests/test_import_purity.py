@@ -1,0 +1,23 @@
+"""The core library must not pull in the transport or the wire contract (architecture.md)."""
+
+import subprocess
+import sys
+
+
+def test_hiermap_does_not_import_zenoh_schemas_or_services() -> None:
+    code = (
+        "import sys, pkgutil, importlib, hiermap\n"
+        "for m in pkgutil.walk_packages(hiermap.__path__, 'hiermap.'):\n"
+        "    importlib.import_module(m.name)\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('zenoh', 'schemas', 'services')]\n"
+        "print(','.join(bad))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "", f"hiermap imported: {out.stdout.strip()}"
+
+
+def test_cli_version() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "services.cli", "--version"], capture_output=True, text=True, check=True
+    )
+    assert out.stdout.startswith("hiermap ")
