@@ -61,6 +61,7 @@ class CarmenLog:
     layout: str  # "radish-corrected" | "raw"
     odometry_source: str  # "odom-chain" | "laser-odometry" | "synthesized"
     steps_without_odometry: int
+    beams_zeroed: int  # NaN / negative / -inf readings stored as 0.0 (the wire's "no reading" code)
     stamps_source: str
     stamps_repaired: int
     max_range_m: float
@@ -104,6 +105,18 @@ def _select_scans(records: list, side: str, path: str, skip_bad: bool, skipped: 
     return scans, kind
 
 
+def _clean_ranges(scans: list[np.ndarray]) -> tuple[list[np.ndarray], int]:
+    """Readings that are NaN, negative or -inf become 0.0 ("no valid reading"); +inf stays."""
+    out, zeroed = [], 0
+    for r in scans:
+        bad = np.isnan(r) | (r < 0)
+        if bad.any():
+            r = np.where(bad, np.float32(0.0), r).astype(np.float32)
+            zeroed += int(bad.sum())
+        out.append(r)
+    return out, zeroed
+
+
 def _is_reset(odom: OdomRecord, scan: LaserRecord) -> bool:
     return bool(np.all(np.abs(odom.pose - scan.robot_pose) <= RESET_TOLERANCE))
 
@@ -141,12 +154,11 @@ def read_carmen(
     if not scans:
         raise InputError(f"{path}: no {' / '.join(LASER_FRONT if laser == 'front' else LASER_REAR)} lines")
     laser_lines = len(scans)
-    scans = scans[:limit] if limit else scans
-
     resets = sum(
         1 for i in range(1, len(scans)) if scans[i][1] and _is_reset(scans[i][1][0], scans[i - 1][0])
     )
-    corrected = len(scans) >= 2 and resets >= 0.9 * (len(scans) - 1)
+    corrected = len(scans) >= 2 and resets >= 0.9 * (len(scans) - 1)  # judged on the whole log
+    scans = scans[:limit] if limit else scans
     lasers = [s for s, _ in scans]
     n = len(lasers)
     deltas = np.zeros((n, 3), np.float64)
@@ -193,11 +205,12 @@ def read_carmen(
     stamps, stamps_source, repaired = scan_config.choose_stamps(
         np.array([s.stamp_s for s in lasers]), synth_period_s
     )
+    ranges, zeroed = _clean_ranges([s.ranges_m for s in lasers])
     frames = [
         Frame(
             seq=i,
             stamp_s=float(stamps[i]),
-            ranges_m=s.ranges_m,
+            ranges_m=ranges[i],
             angle_min_rad=float(s.start_angle_rad if s.start_angle_rad is not None else angle_min),
             angle_increment_rad=float(s.angle_increment_rad or angle_inc),
             max_range_m=float(s.max_range_m if max_range_m is None and s.max_range_m else max_range),
@@ -211,7 +224,8 @@ def read_carmen(
         frames=frames, source=str(path), lines_read=lines_read, laser_lines=laser_lines, laser_kind=kind,
         odom_lines=sum(1 for r in records if isinstance(r, OdomRecord)),
         layout="radish-corrected" if corrected else "raw", odometry_source=source,
-        steps_without_odometry=no_odom, stamps_source=stamps_source, stamps_repaired=repaired,
+        steps_without_odometry=no_odom, beams_zeroed=zeroed,
+        stamps_source=stamps_source, stamps_repaired=repaired,
         max_range_m=max_range, max_range_source=max_range_source, angle_source=angle_source,
         params=params, skipped=tuple(skipped), ignored_messages=dict(ignored),
     )
