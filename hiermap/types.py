@@ -95,6 +95,7 @@ class EigenModel:
     submap_spreads: np.ndarray
     submap_counts: np.ndarray
     vehicle: str = ""
+    eigenvalues: np.ndarray | None = None  # (lambda,) variances along U's columns (T^0 background model)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,192 @@
+"""Topological Bayesian inference over the map hierarchy (thesis §3.5, eq 3.24–3.36), log domain.
+
+States: T^0 ("not in the mapped part", eq 3.2/3.5) and the mapped nodes, i.e. the nodes of completed
+submaps in the eigen model whose end lies more than `exclusion_m` of travel behind the vehicle
+(method.md §3 Decision: the last stretch is trivially similar, so it is no candidate). Per frame:
+
+1. prediction (eq 3.30) at each of the vehicle's own node shifts with the banded node motion model in
+   the signed forward displacement travelled since the previous one (eq 3.33–3.35, Erratum), and at
+   submap shifts with the submap transition γ (eq 3.32, 3.36); T^0 ↔ mapped with rates per metre;
+2. update: nodes carry no appearance (eq 3.29), so each node takes the observation likelihood of its
+   submap (the marginalisation eq 3.25–3.27 with ν(T, S)), T^0 the background likelihood
+   (hiermap.observation); the evidence of a frame is weighted by its travel / `evidence_spacing_m`
+   (consecutive scans are correlated; a standing vehicle adds no evidence), times `obs_weight`;
+3. normalisation (log-sum-exp), MAP, top-k, confidence, hypothesis tracking (bayes.hypotheses).
+
+The filter sees only Label + EigenFrame + EigenModel (the stage's wire inputs); its node table is
+built from the labels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.special import logsumexp
+
+from hiermap.bayes.hypotheses import HypothesisParams, HypothesisTracker
+from hiermap.bayes.motion import banded_node_prediction, submap_shift_prediction
+from hiermap.observation import background_loglik, submap_loglik
+from hiermap.segmentation import FrameRejected
+from hiermap.types import NO_NODE, Belief, EigenFrame, EigenModel, Label, LoopEvent, NodeProb
+
+TINY = 1e-300
+
+
+class BayesConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    observation_model: str = Field("gaussian", pattern="^(gaussian|thesis)$")
+    obs_weight: float = Field(0.05, ge=0, description="tempering of the log-likelihood per frame")
+    evidence_spacing_m: float = Field(1.0, gt=0, description="travel that counts as one full observation")
+    var_floor: float = Field(1e-3, gt=0, description="floor on per-dimension variances")
+    unmapped_offset: float = Field(0.0, description="added to the T^0 log-likelihood (before weighting)")
+    thesis_unmapped_loglik: float = Field(-0.5, description="T^0 log-likelihood for the thesis model")
+    exclusion_m: float = Field(20.0, ge=0, description="recent travel excluded from the candidates")
+    motion_sigma_m: float = Field(4.0, gt=0, description="σ of the node motion model, metres")
+    band_sigmas: float = Field(3.0, gt=0)
+    gamma: float = Field(0.3, ge=0, le=1, description="γ: P(move to next submap | shift reported)")
+    p_enter_per_m: float = Field(0.02, ge=0, le=1, description="T^0 → mapped, per metre")
+    p_leave_per_m: float = Field(0.01, ge=0, le=1, description="mapped → T^0, per metre")
+    top_k: int = Field(5, ge=1)
+    open_threshold: float = Field(0.5, ge=0, le=1)
+    hold_threshold: float = Field(0.3, ge=0, le=1)
+    confirm_m: float = Field(10.0, ge=0)
+    reject_m: float = Field(8.0, ge=0)
+    consistency_nodes: int = Field(2, ge=0)
+
+
+class TopologicalFilter:
+    """Posterior over T^0 and the mapped nodes (one object, one `step`)."""
+
+    def __init__(self, cfg: BayesConfig = BayesConfig()) -> None:
+        self.cfg = cfg
+        self._last_seq: int | None = None
+        self._node_submap: list[int] = []
+        self._node_start: list[float] = []
+        self._travel = 0.0
+        self._last_node_shift_m = 0.0
+        self._model: EigenModel | None = None
+        self._logp = np.zeros(1)  # [T^0, mapped nodes 0..n-1]
+        self._hyp = HypothesisTracker(HypothesisParams(cfg.open_threshold, cfg.hold_threshold, cfg.confirm_m,
+                                                       cfg.reject_m, cfg.consistency_nodes))
+
+    @property
+    def n_candidates(self) -> int:
+        return self._logp.shape[0] - 1
+
+    def _check(self, label: Label, eig: EigenFrame, model: EigenModel | None) -> None:
+        seq = int(label.seq)
+        if self._last_seq is not None and seq <= self._last_seq:
+            raise FrameRejected(seq, f"seq {seq} <= last accepted {self._last_seq} (duplicate/out of order)")
+        if eig.seq != seq:
+            raise FrameRejected(seq, f"eigenframe seq {eig.seq} does not match label seq {seq}")
+        if label.node_id != len(self._node_submap) - 1 and label.node_id != len(self._node_submap):
+            raise FrameRejected(seq, f"label.node_id={label.node_id} after node {len(self._node_submap) - 1}")
+        if model is not None and model.submap_means.shape[1:] != eig.w.shape:
+            raise FrameRejected(seq, f"model λ={model.submap_means.shape[1:]} != eigenframe {eig.w.shape}")
+
+    def step(self, label: Label, eig: EigenFrame,
+             model: EigenModel | None) -> tuple[Belief, tuple[LoopEvent, ...]]:
+        """One frame: predict, update, normalise; returns the belief and any loop events."""
+        self._check(label, eig, model)
+        cfg = self.cfg
+        self._last_seq = int(label.seq)
+        step_m = max(0.0, label.travelled_m - self._travel) if self._node_submap else 0.0
+        self._travel = label.travelled_m
+        if label.node_id == len(self._node_submap):
+            self._node_submap.append(label.submap_id)
+            self._node_start.append(label.travelled_m)
+        if model is not None:
+            self._model = model
+        p = np.exp(self._logp)
+        p = self._grow(p)
+        # ---- prediction ----
+        n = p.shape[0] - 1
+        if n > 0:
+            centres, end_m = self._centres(n)
+            if label.node_shift:
+                delta = label.travelled_m - self._last_node_shift_m
+                p[1:], left = banded_node_prediction(p[1:], centres, end_m, delta, cfg.motion_sigma_m,
+                                                     cfg.band_sigmas)
+                p[0] += left
+            if label.submap_shift:
+                p[1:], left = submap_shift_prediction(p[1:], self._first_of_next(n), cfg.gamma)
+                p[0] += left
+            enter = min(1.0, cfg.p_enter_per_m * step_m) * p[0]
+            leave = min(1.0, cfg.p_leave_per_m * step_m) * p[1:]
+            p[0] += leave.sum() - enter
+            p[1:] += enter / n - leave
+        if label.node_shift:
+            self._last_node_shift_m = label.travelled_m
+        logp = np.log(np.maximum(p, TINY))
+        # ---- update ----
+        weight = cfg.obs_weight * min(1.0, step_m / cfg.evidence_spacing_m)
+        m = self._model
+        if n > 0 and weight > 0 and m is not None and eig.model_version == m.version:
+            ll_sub = submap_loglik(eig.w, m.submap_means, m.submap_spreads, cfg.observation_model,
+                                   cfg.var_floor)
+            rows = np.searchsorted(m.submap_ids, np.asarray(self._node_submap[:n]))
+            ll0 = background_loglik(eig.w, m.eigenvalues, cfg.observation_model, cfg.var_floor,
+                                    cfg.thesis_unmapped_loglik) + cfg.unmapped_offset
+            logp[0] += weight * ll0
+            logp[1:] += weight * ll_sub[rows]
+        logp -= logsumexp(logp)
+        self._logp = logp
+        return self._belief(label, step_m)
+
+    # -- internals -------------------------------------------------------------------------------------
+    def _n_admissible(self) -> int:
+        m = self._model
+        if m is None or len(m.submap_ids) == 0:
+            return 0
+        last_sub = int(m.submap_ids.max())
+        starts = np.asarray(self._node_start)
+        ends = np.append(starts[1:], self._travel)
+        subs = np.asarray(self._node_submap)
+        ok = (subs <= last_sub) & (ends <= self._travel - self.cfg.exclusion_m)
+        bad = np.flatnonzero(~ok)
+        return int(bad[0]) if bad.size else len(subs)
+
+    def _grow(self, p: np.ndarray) -> np.ndarray:
+        n_new = self._n_admissible()
+        if n_new > p.shape[0] - 1:
+            p = np.concatenate([p, np.zeros(n_new - (p.shape[0] - 1))])
+        return p
+
+    def _centres(self, n: int) -> tuple[np.ndarray, float]:
+        starts = np.asarray(self._node_start[: n + 1] if len(self._node_start) > n else self._node_start)
+        ends = np.append(starts[1:], self._travel)[:n]
+        return 0.5 * (starts[:n] + ends), float(ends[-1])
+
+    def _first_of_next(self, n: int) -> np.ndarray:
+        subs = np.asarray(self._node_submap[:n])
+        first = np.full(n, -1, np.int64)
+        change = np.flatnonzero(np.diff(subs) != 0) + 1  # first node of each later submap
+        if change.size:
+            k = np.searchsorted(change, np.arange(n), side="right")
+            has = k < change.size
+            first[has] = change[k[has]]
+        return first
+
+    def _belief(self, label: Label, step_m: float) -> tuple[Belief, tuple[LoopEvent, ...]]:
+        cfg = self.cfg
+        p = np.exp(self._logp)
+        n = p.shape[0] - 1
+        best, conf, topk = NO_NODE, 0.0, ()
+        best_sub = NO_NODE
+        if n > 0:
+            order = np.argsort(-p[1:], kind="stable")[: cfg.top_k]
+            topk = tuple(NodeProb(int(i), float(p[1 + i])) for i in order)
+            best = int(order[0])
+            best_sub = self._node_submap[best]
+            conf = float(p[1 + max(0, best - 1): 1 + min(n, best + 2)].sum())
+        relocalized = n > 0 and float(p[1 + best]) > float(p[0])
+        state, hnode, events = self._hyp.step(int(label.seq), label.node_id, best, best_sub, conf, step_m)
+        if relocalized:
+            node_id, sub_id, prob = best, best_sub, float(p[1 + best])
+        else:
+            node_id, sub_id, prob = label.node_id, label.submap_id, float(p[0])
+        belief = Belief(seq=int(label.seq), node_id=node_id, submap_id=sub_id, prob=prob,
+                        p_unmapped=float(p[0]),
+                        relocalized=bool(relocalized), topk=topk, hypothesis=state, hypothesis_node=hnode,
+                        confidence=conf)
+        return belief, events

@@ -1,0 +1,162 @@
+"""Incremental eigenspace appearance model (thesis §3.4, eq 3.10–3.21; rebuild at submap shifts §3.6.7).
+
+Decision (method.md §2): the thesis re-runs PCA over all stored frames. Here running sums are kept,
+all on frames shifted by a fixed reference scan `K` (the first frame) for numerical conditioning:
+
+* global: n, Σs', Σs's'ᵀ over every frame of the completed submaps (upper triangle, BLAS `dsyr`);
+* per completed submap i: f_i, mean s̄_i and the centred scatter M_i = Σ_j (s_ij − s̄_i)(s_ij − s̄_i)ᵀ
+  (packed upper triangle, float32).
+
+A rebuild is then one d×d symmetric eigendecomposition of C = Σs's'ᵀ/n − m'm'ᵀ, independent of the
+number of frames. In the new basis U (d×λ), the submap Gaussians need no re-projection:
+
+* W̄^i = Uᵀ(s̄_i − Ψ)                                           (eq 3.20)
+* σ^i = 1/(f_i−1) Σ_j ‖Uᵀ(s_ij − s̄_i)‖² = tr(Uᵀ M_i U)/(f_i−1) = ⟨M_i, UUᵀ⟩_F/(f_i−1)   (eq 3.21)
+
+the Frobenius product computed for all submaps as one (n_submaps × d(d+1)/2) mat-vec. Frames
+between rebuilds are projected with the current basis, W = Uᵀ(s − Ψ) (eq 3.12–3.13).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.linalg.blas import dsyr
+
+from hiermap.alignment import AlignmentConfig, ViewpointAligner
+from hiermap.segmentation import FrameRejected, check_frame
+from hiermap.types import EigenFrame, EigenModel, Frame, Label
+from hiermap.wavelet import clean_ranges
+
+
+class EigenspaceConfig(BaseModel):
+    """λ and the scan preprocessing of the appearance model."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    n_components: int = Field(40, ge=1, description="λ, leading eigenvectors kept (thesis: 20–80)")
+    clip_range_m: float | None = Field(None, gt=0, description="clip ranges before PCA (None: max range)")
+
+
+def sign_fix(U: np.ndarray) -> np.ndarray:
+    """Make each column's largest-magnitude entry positive (deterministic eigenvector signs)."""
+    idx = np.argmax(np.abs(U), axis=0)
+    signs = np.sign(U[idx, np.arange(U.shape[1])])
+    signs[signs == 0] = 1.0
+    return U * signs
+
+
+class Eigenspace:
+    """Projects frames into the map space and rebuilds it at submap shifts (one object, one `step`)."""
+
+    def __init__(self, cfg: EigenspaceConfig = EigenspaceConfig(),
+                 alignment: AlignmentConfig = AlignmentConfig()) -> None:
+        self.cfg = cfg
+        self.aligner = ViewpointAligner(alignment) if alignment.enabled else None
+        self._last_seq: int | None = None
+        self._d: int | None = None
+        self._K: np.ndarray | None = None
+        self._n = 0
+        self._S1: np.ndarray | None = None
+        self._S2: np.ndarray | None = None  # upper triangle, Fortran order for dsyr
+        self._cur_id = -1
+        self._cur_n = 0
+        self._cur_S1: np.ndarray | None = None
+        self._cur_S2: np.ndarray | None = None
+        self._ids: list[int] = []
+        self._counts: list[int] = []
+        self._means: list[np.ndarray] = []
+        self._scatter = np.zeros((0, 0), np.float32)  # (capacity, d(d+1)/2) packed M_i
+        self._triu: tuple[np.ndarray, np.ndarray] | None = None
+        self._version = 0
+        self._mean = np.zeros(0)
+        self._U = np.zeros((0, 0))
+
+    @property
+    def n_frames(self) -> int:
+        return self._n + self._cur_n
+
+    def preprocess(self, frame: Frame) -> np.ndarray:
+        """(d,) float64 appearance vector s of a frame: cleaned (and optionally aligned, clipped) ranges."""
+        z, _ = clean_ranges(frame.ranges_m, frame.max_range_m)
+        if self.aligner is not None:
+            z = self.aligner.align(z, frame)
+        if self.cfg.clip_range_m is not None:
+            z = np.minimum(z, self.cfg.clip_range_m)
+        return z
+
+    def step(self, frame: Frame, label: Label) -> tuple[EigenFrame, EigenModel | None]:
+        """Eigenframe of `frame` and, when `label` reports a submap shift, the rebuilt model first."""
+        check_frame(frame, self._last_seq, self._d)
+        if label.seq != frame.seq:
+            raise FrameRejected(frame.seq, f"label.seq={label.seq} does not match frame.seq={frame.seq}")
+        if self._cur_id >= 0 and label.submap_id not in (self._cur_id, self._cur_id + 1):
+            raise FrameRejected(frame.seq, f"label.submap_id={label.submap_id} after {self._cur_id}")
+        s = self.preprocess(frame)
+        self._last_seq = int(frame.seq)
+        if self._d is None:
+            self._init(s)
+        model = None
+        if label.submap_id != self._cur_id:
+            if self._cur_id >= 0 and self._cur_n > 0:
+                self._close_submap()
+                model = self._rebuild(int(frame.seq))
+            self._cur_id, self._cur_n = label.submap_id, 0
+            self._cur_S1 = np.zeros(self._d)
+            self._cur_S2 = np.zeros((self._d, self._d), order="F")
+        sp = s - self._K
+        self._cur_n += 1
+        self._cur_S1 += sp
+        dsyr(1.0, sp, a=self._cur_S2, overwrite_a=True)
+        w = self._U.T @ (s - self._mean) if self._version > 0 else np.zeros(self.cfg.n_components)
+        return EigenFrame(seq=int(frame.seq), model_version=self._version, w=w), model
+
+    # -- internals -------------------------------------------------------------------------------------
+    def _init(self, s: np.ndarray) -> None:
+        d = s.shape[0]
+        self._d, self._K = d, s.copy()
+        self._S1, self._S2 = np.zeros(d), np.zeros((d, d), order="F")
+        self._triu = np.triu_indices(d)
+        self._scatter = np.zeros((8, d * (d + 1) // 2), np.float32)
+
+    def _close_submap(self) -> None:
+        f, S1, S2 = self._cur_n, self._cur_S1, self._cur_S2
+        m = S1 / f
+        M = S2 - f * np.triu(np.outer(m, m))
+        k = len(self._ids)
+        if k == self._scatter.shape[0]:
+            self._scatter = np.concatenate([self._scatter, np.zeros_like(self._scatter)])
+        self._scatter[k] = M[self._triu]
+        self._ids.append(self._cur_id)
+        self._counts.append(f)
+        self._means.append(m + self._K)
+        self._n += f
+        self._S1 += S1
+        self._S2 += S2
+
+    def _rebuild(self, seq: int) -> EigenModel:
+        d, n = self._d, self._n
+        m = self._S1 / n
+        Cu = self._S2 / n - np.triu(np.outer(m, m))
+        C = Cu + np.triu(Cu, 1).T
+        lam = min(self.cfg.n_components, d)
+        evals, U = scipy.linalg.eigh(C, subset_by_index=[d - lam, d - 1], driver="evx")
+        order = np.argsort(evals)[::-1]
+        U = sign_fix(U[:, order])
+        evals = np.maximum(evals[order], 0.0)
+        if lam < self.cfg.n_components:  # fewer beams than λ: pad with zero directions
+            U = np.hstack([U, np.zeros((d, self.cfg.n_components - lam))])
+            evals = np.concatenate([evals, np.zeros(self.cfg.n_components - lam)])
+        self._mean, self._U = m + self._K, U
+        self._version += 1
+        k = len(self._ids)
+        P = U @ U.T
+        P2 = 2.0 * P
+        P2[np.diag_indices(d)] = np.diag(P)
+        counts = np.asarray(self._counts, np.int64)
+        tr = (self._scatter[:k] @ P2[self._triu].astype(np.float32)).astype(np.float64) if k else np.zeros(0)
+        spreads = np.where(counts > 1, np.maximum(tr, 0.0) / np.maximum(counts - 1, 1), 0.0)
+        means = (np.asarray(self._means) - self._mean) @ U
+        return EigenModel(version=self._version, seq=seq, mean=self._mean.copy(), basis=U.copy(),
+                          submap_ids=np.asarray(self._ids, np.int64), submap_means=means,
+                          submap_spreads=spreads, submap_counts=counts, eigenvalues=evals)

@@ -1,0 +1,37 @@
+"""Submap observation models p(z_t | S^i) in the eigenspace (thesis §3.4.2.2, eq 3.20–3.23), log domain.
+
+* "thesis": eq 3.23 as printed, log p = −½ ‖W̄^i − W_t‖² / (σ^i)², with σ^i of eq 3.21 (a mean
+  *squared* distance, so it is squared twice; Erratum, method.md §2).
+* "gaussian" (default): a normalised isotropic Gaussian in λ dimensions with per-submap variance
+  v_i = σ^i/λ: log p = −(λ/2) log(2π v_i) − ‖W̄^i − W_t‖² / (2 v_i).
+
+The unmapped state T^0 gets a background log-likelihood: for "gaussian" the density of W_t under the
+whole map's distribution N(0, diag(eigenvalues)) (the PCA model itself), for "thesis" a constant.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def submap_loglik(w: np.ndarray, means: np.ndarray, spreads: np.ndarray, kind: str,
+                  var_floor: float) -> np.ndarray:
+    """(n,) log p(W_t | S^i) for W_t (λ,), submap means (n, λ) and spreads σ^i (n,) (eq 3.21 units)."""
+    lam = w.shape[0]
+    d2 = np.sum((means - w) ** 2, axis=1)
+    if kind == "thesis":
+        sig = np.maximum(spreads, var_floor * lam)
+        return -0.5 * d2 / sig**2
+    v = np.maximum(spreads / lam, var_floor)
+    return -0.5 * lam * (LOG_2PI + np.log(v)) - 0.5 * d2 / v
+
+
+def background_loglik(w: np.ndarray, eigenvalues: np.ndarray | None, kind: str, var_floor: float,
+                      thesis_constant: float) -> float:
+    """log-likelihood of W_t (λ,) under 'not in the mapped part' (T^0)."""
+    if kind == "thesis" or eigenvalues is None:
+        return float(thesis_constant)
+    e = np.maximum(eigenvalues, var_floor)
+    return float(-0.5 * np.sum(LOG_2PI + np.log(e) + w**2 / e))
