@@ -115,7 +115,7 @@ def _stamp(tokens: list[str], index: int, path: str, line_no: int) -> float:
 
 def _old_laser(tokens: list[str], path: str, line_no: int) -> LaserRecord:
     n = _count(tokens, 1, "number of readings", path, line_no)
-    if not n + 9 <= len(tokens) <= n + 11:
+    if len(tokens) != n + 11:
         raise CarmenFormatError(
             path, line_no, f"{tokens[0]} declares {n} readings, so it needs {n + 11} tokens "
             f"(name, n, {n} ranges, 6 pose values, ts host ts) but has {len(tokens)}"
@@ -148,6 +148,11 @@ def _robot_laser(tokens: list[str], path: str, line_no: int) -> LaserRecord:
     if len(tokens) <= i or not tokens[i].isdigit():
         raise CarmenFormatError(path, line_no, f"{tokens[0]} number of remissions missing or not an integer")
     i += 1 + int(tokens[i])
+    if len(tokens) != i + 14:
+        raise CarmenFormatError(
+            path, line_no, f"{tokens[0]} with {n} readings needs {i + 14} tokens (… 6 pose values, tv rv "
+            f"forward/side safety dist turn_axis, ts host ts) but has {len(tokens)}"
+        )
     poses = _floats(tokens, i, 6, "laser and robot poses", path, line_no)
     rest = _floats(tokens, i + 6, 5, "tv rv forward/side safety dist turn_axis", path, line_no)
     del rest
@@ -180,7 +185,7 @@ def parse_line(line: str, line_no: int, path: str) -> Record | None:
     if name in ("ROBOTLASER1", "ROBOTLASER2"):
         return _robot_laser(tokens, path, line_no)
     if name == "ODOM":
-        if not 8 <= len(tokens) <= 10:
+        if len(tokens) != 10:
             raise CarmenFormatError(
                 path, line_no, f"ODOM needs 10 tokens (ODOM x y theta tv rv accel ts host ts), "
                 f"has {len(tokens)}"
