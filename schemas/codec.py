@@ -1,0 +1,225 @@
+"""The hiermap binary codec: compact, exact, validated bytes for every `WireMessage`.
+
+Layout (all little-endian), version 1:
+
+    offset 0   4 bytes   magic b"HMW1"
+    offset 4   uint32    H = length of the header
+    offset 8   H bytes   header, UTF-8 JSON: {"s": "<schema id>", "f": {scalar fields},
+                         "a": [[name, dtype, [shape...]], ...]}   (one entry per present array)
+    then       payload   each array's raw C-order bytes in header order, each starting on an
+                         8-byte boundary (zero padding); bytes fields are "|u1" arrays
+
+Floats in the header use Python's shortest round-trip repr (NaN/Infinity spelled as JSON5), so
+scalars and arrays round-trip bit-exact. `decode` checks magic, header, schema id, dtypes, shapes,
+symbol consistency, caps and finiteness (the rules of `schemas.fields`) and raises only
+`DecodeError`, whose message names the field and the value. It then builds the message with
+`model_construct` (no second pydantic pass): about 20 µs per 361-beam frame (docs/wire.md).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from typing import Any, TypeVar
+
+import numpy as np
+
+from schemas.base import WireMessage
+from schemas.errors import DecodeError, MessageError
+from schemas.fields import check_arrays, check_scalar
+from schemas.messages import BY_SCHEMA_ID
+
+MAGIC = b"HMW1"
+CODEC_NAME = "hiermap-codec/1"
+MAX_MESSAGE_BYTES = 64 * 2**20
+MAX_HEADER_BYTES = 64 * 2**10
+_U32 = struct.Struct("<I")
+_DTYPES = {"<f4": np.dtype("<f4"), "<f8": np.dtype("<f8"), "<i8": np.dtype("<i8"), "|u1": np.dtype("|u1")}
+M = TypeVar("M", bound=WireMessage)
+_setattr = object.__setattr__
+
+
+def _pad(n: int) -> int:
+    return (-n) % 8
+
+
+def encode(msg: WireMessage) -> bytes:
+    """Serialize a message to codec bytes (see the module docstring for the layout)."""
+    cls = type(msg)
+    spec = cls._spec
+    values = msg.__dict__
+    scalars: dict[str, Any] = {}
+    blobs: list[bytes] = []
+    descr: list[list[Any]] = []
+    for s in spec.scalars:
+        v = values[s.name]
+        if s.kind == "bytes":
+            descr.append([s.name, "|u1", [len(v)]])
+            blobs.append(v)
+        else:
+            scalars[s.name] = v
+    for name, a_spec in spec.arrays:
+        a = values[name]
+        if a is None:
+            continue
+        descr.append([name, a_spec.np_dtype.str, list(a.shape)])
+        blobs.append(np.ascontiguousarray(a).tobytes())
+    header = json.dumps({"s": cls.SCHEMA_ID, "f": scalars, "a": descr}, separators=(",", ":")).encode()
+    parts = [MAGIC, _U32.pack(len(header)), header, b"\0" * _pad(8 + len(header))]
+    for blob in blobs:
+        parts.append(blob)
+        parts.append(b"\0" * _pad(len(blob)))
+    out = b"".join(parts)
+    if len(out) > MAX_MESSAGE_BYTES:
+        raise MessageError(
+            f"{cls.__name__}: encoded size {len(out)} bytes exceeds the cap {MAX_MESSAGE_BYTES}"
+        )
+    return out
+
+
+def _header(data: bytes, expected: str) -> tuple[dict[str, Any], int]:
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise DecodeError(f"{expected}: payload must be bytes, got {type(data).__name__}")
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise DecodeError(f"{expected}: payload of {len(data)} bytes exceeds the cap {MAX_MESSAGE_BYTES}")
+    if len(data) < 8 or data[:4] != MAGIC:
+        raise DecodeError(
+            f"{expected}: not a hiermap codec payload (first bytes {bytes(data[:8])!r}, "
+            f"expected magic {MAGIC!r}); is the publisher speaking {CODEC_NAME}?"
+        )
+    (hlen,) = _U32.unpack_from(data, 4)
+    if hlen > MAX_HEADER_BYTES or 8 + hlen > len(data):
+        raise DecodeError(
+            f"{expected}: header length {hlen} does not fit a payload of {len(data)} bytes (truncated?)"
+        )
+    try:
+        header = json.loads(bytes(data[8 : 8 + hlen]))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise DecodeError(f"{expected}: header is not valid JSON ({exc})") from None
+    if (
+        not isinstance(header, dict)
+        or not isinstance(header.get("f"), dict)
+        or not isinstance(header.get("a"), list)
+        or not isinstance(header.get("s"), str)
+    ):
+        raise DecodeError(
+            f"{expected}: header must be an object with 's', 'f' and 'a', got {str(header)[:60]}"
+        )
+    return header, 8 + hlen
+
+
+def decode(data: bytes, cls: type[M]) -> M:
+    """Parse and validate codec bytes as message class `cls`; raises `DecodeError` only."""
+    header, pos = _header(data, cls.__name__)
+    if header["s"] != cls.SCHEMA_ID:
+        raise DecodeError(f"{cls.__name__}: schema {header['s']!r} is not the expected {cls.SCHEMA_ID!r}")
+    return _build(cls, header, data, pos)
+
+
+def decode_any(data: bytes, encoding: str | None = None) -> WireMessage:
+    """Decode a payload whose class is named by `encoding` (a Zenoh encoding string like
+    `application/octet-stream;hiermap.Frame/1`, or a bare schema id) or, if None, by its header."""
+    schema_id = None
+    if encoding:
+        schema_id = encoding.rsplit(";", 1)[-1].strip()
+        if schema_id not in BY_SCHEMA_ID:
+            raise DecodeError(f"encoding: unknown schema {schema_id!r} (known: {sorted(BY_SCHEMA_ID)})")
+    header, pos = _header(data, schema_id or "payload")
+    if schema_id is None:
+        schema_id = header["s"]
+        if schema_id not in BY_SCHEMA_ID:
+            raise DecodeError(
+                f"payload: unknown schema {str(schema_id)[:60]!r} (known: {sorted(BY_SCHEMA_ID)})"
+            )
+    elif header["s"] != schema_id:
+        raise DecodeError(
+            f"payload: schema {str(header['s'])[:60]!r} does not match the encoding {schema_id!r}"
+        )
+    return _build(BY_SCHEMA_ID[schema_id], header, data, pos)
+
+
+def _build(cls: type[M], header: dict[str, Any], data: bytes, pos: int) -> M:
+    owner = cls.__name__
+    spec = cls._spec
+    fields = header["f"]
+    values: dict[str, Any] = {}
+    for key in fields:
+        if key not in spec.by_name or spec.by_name[key].kind == "bytes":
+            raise DecodeError(f"{owner}: unknown scalar field {str(key)[:40]!r} in the header")
+    for s in spec.scalars:
+        if s.kind == "bytes":
+            continue
+        if s.name in fields:
+            values[s.name] = check_scalar(owner, s, fields[s.name], DecodeError)
+        elif s.required:
+            raise DecodeError(f"{owner}.{s.name}: required field is missing")
+        else:
+            values[s.name] = s.default
+    for name, _ in spec.arrays:
+        values[name] = None
+    pos += _pad(pos)
+    seen: set[str] = set()
+    for entry in header["a"]:
+        if not (
+            isinstance(entry, list)
+            and len(entry) == 3
+            and isinstance(entry[0], str)
+            and isinstance(entry[2], list)
+        ):
+            raise DecodeError(f"{owner}: bad array descriptor {str(entry)[:60]}")
+        name, dt, shape = entry
+        where = f"{owner}.{name}"
+        if name in seen:
+            raise DecodeError(f"{where}: array appears twice")
+        seen.add(name)
+        s = spec.by_name.get(name)
+        if name not in spec.array_names and (s is None or s.kind != "bytes"):
+            raise DecodeError(f"{where}: unknown array field")
+        dtype = _DTYPES.get(dt) if isinstance(dt, str) else None
+        if dtype is None:
+            raise DecodeError(f"{where}: dtype {str(dt)[:20]!r} is not one of {sorted(_DTYPES)}")
+        if not all(isinstance(n, int) and not isinstance(n, bool) and 0 <= n <= 2**31 for n in shape):
+            raise DecodeError(f"{where}: bad shape {str(shape)[:60]}")
+        count = 1
+        for n in shape:
+            count *= n
+        nbytes = count * dtype.itemsize
+        if pos + nbytes > len(data):
+            raise DecodeError(
+                f"{where}: needs {nbytes} bytes at offset {pos} but the payload has {len(data)} (truncated?)"
+            )
+        if s is not None:  # a bytes field
+            if dt != "|u1" or len(shape) != 1:
+                raise DecodeError(f"{where}: bytes field must be '|u1' with one axis, got {dt} {shape}")
+            values[name] = check_scalar(owner, s, bytes(data[pos : pos + nbytes]), DecodeError)
+        else:
+            values[name] = np.frombuffer(data, dtype, count, pos).reshape(shape).copy()
+        pos += nbytes + _pad(nbytes)
+    if pos < len(data) - 7:
+        raise DecodeError(f"{owner}: {len(data) - pos} trailing bytes after the last array")
+    for s in spec.scalars:
+        if s.kind == "bytes" and s.name not in values:
+            raise DecodeError(f"{owner}.{s.name}: required bytes field is missing")
+    dims = check_arrays(owner, spec, cls.DIM_CAPS, values, DecodeError)
+    try:
+        cls.cross_check(values, dims, DecodeError)
+    except DecodeError:
+        raise
+    except MessageError as exc:  # a cross check that raised the construction error type
+        raise DecodeError(str(exc)) from None
+    return _construct(cls, values)
+
+
+def _construct(cls: type[M], values: dict[str, Any]) -> M:
+    """`model_construct` without its per-field alias handling: every field is present and valid."""
+    m = cls.__new__(cls)
+    _setattr(m, "__dict__", {k: values[k] for k in cls.model_fields})
+    _setattr(m, "__pydantic_fields_set__", set(values))
+    _setattr(m, "__pydantic_extra__", None)
+    _setattr(m, "__pydantic_private__", None)
+    return m
+
+
+def encoding_string(cls: type[WireMessage]) -> str:
+    """The Zenoh encoding for a message class: `application/octet-stream;<schema id>`."""
+    return f"application/octet-stream;{cls.SCHEMA_ID}"
