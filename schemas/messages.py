@@ -170,7 +170,8 @@ class EigenFrame(WireMessage):
 
 class EigenModel(WireMessage):
     """The eigenspace after a rebuild (§3.4, §3.6.7): mean (d,), basis (d, lam), and the Gaussians of
-    the completed submaps: ids (n,), means (n, lam), spreads (n,) >= 0, counts (n,) >= 0."""
+    the completed submaps: ids (n,), means (n, lam), spreads (n,) >= 0, counts (n,) >= 0; eigenvalues
+    (lam,) >= 0 (variances along U's columns, for the T^0 background model) or None."""
 
     SCHEMA = "hiermap.EigenModel"
     VERSION = 1
@@ -185,6 +186,7 @@ class EigenModel(WireMessage):
     submap_means: Annotated[np.ndarray, Arr("float64", ("n", "lam"))]
     submap_spreads: Annotated[np.ndarray, Arr("float64", ("n",), ge=0.0)]
     submap_counts: Annotated[np.ndarray, Arr("int64", ("n",), ge=0)]
+    eigenvalues: Annotated[np.ndarray | None, Arr("float64", ("lam",), ge=0.0, optional=True)] = None
 
     @classmethod
     def from_core(cls, m: core.EigenModel, *, vehicle: str = "ugv1") -> EigenModel:
@@ -198,6 +200,7 @@ class EigenModel(WireMessage):
             submap_means=_f64(m.submap_means),
             submap_spreads=_f64(m.submap_spreads),
             submap_counts=_i64(m.submap_counts),
+            eigenvalues=None if getattr(m, "eigenvalues", None) is None else _f64(m.eigenvalues),
         )
 
     def to_core(self) -> core.EigenModel:
@@ -211,6 +214,7 @@ class EigenModel(WireMessage):
             submap_spreads=self.submap_spreads,
             submap_counts=self.submap_counts,
             vehicle=self.vehicle,
+            eigenvalues=self.eigenvalues,
         )
 
 
