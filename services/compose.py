@@ -2,8 +2,8 @@
 
 No Docker engine runs on the development machines, so the compose file is checked by running what
 it describes as plain processes against a Python Zenoh router on loopback (`hiermap compose-run`):
-`load_compose` parses it, `plan_local` maps each service to a process, `Supervisor` runs them. The
-mapping rules, also in docs/deploy.md:
+`load_compose` parses it, `plan_local` maps each service to a process (`services/compose_run.py`
+supervises them). The mapping rules, also in docs/deploy.md:
 
 1. The service whose image is `eclipse/zenoh:*` is the router. Its `-c FILE` becomes
    `hiermap router --config FILE'` where FILE' is FILE with the rules below applied.
@@ -22,7 +22,6 @@ mapping rules, also in docs/deploy.md:
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
@@ -63,6 +62,8 @@ class ComposeService:
     depends_on: dict[str, str]  # service -> condition
     healthcheck: list[str] | None
     restart: str
+    profiles: list[str] = field(default_factory=list)
+    build_context: Path | None = None
 
     @property
     def is_router(self) -> bool:
@@ -150,6 +151,13 @@ def _depends_on(value: Any, where: str) -> dict[str, str]:
     raise ConfigError(f"{where}: expected a list or a mapping, got {value!r}")
 
 
+def _build_context(build: Any, directory: Path) -> Path | None:
+    if build is None:
+        return None
+    context = build.get("context", ".") if isinstance(build, dict) else str(build)
+    return (directory / context).resolve()
+
+
 def load_compose(path: str | Path, env: dict[str, str] | None = None) -> ComposeProject:
     """Parse and validate a compose file (the subset of the compose spec this project uses)."""
     import yaml
@@ -186,6 +194,8 @@ def load_compose(path: str | Path, env: dict[str, str] | None = None) -> Compose
             depends_on=_depends_on(spec.get("depends_on"), f"{where}.depends_on"),
             healthcheck=test or None,
             restart=str(spec.get("restart", "no")),
+            profiles=[str(p) for p in spec.get("profiles") or []],
+            build_context=_build_context(spec.get("build"), path.parent),
         )
     for svc in services.values():
         for dep in svc.depends_on:
@@ -304,19 +314,30 @@ def _hiermap_argv(args: list[str]) -> list[str]:
     return [sys.executable, "-m", "services.cli", *args]
 
 
-def plan_local(project: ComposeProject, run_dir: Path) -> tuple[list[LocalProcess], LocalMapper]:
-    """Rules 1-6 applied to every service; processes come out in dependency order."""
+def plan_local(
+    project: ComposeProject, run_dir: Path, profiles: tuple[str, ...] = ()
+) -> tuple[list[LocalProcess], LocalMapper]:
+    """Rules 1-6 applied to every service (those of inactive `profiles` left out, as compose does);
+    processes come out in dependency order. They run in the repo, i.e. the services' build context."""
     mapper = LocalMapper(project, run_dir)
-    cwd = str(project.directory.parent)
+    contexts = [s.build_context for s in project.services.values() if s.build_context is not None]
+    cwd = str(contexts[0] if contexts else project.directory)
     plans = []
     for svc in _dependency_order(project):
+        if svc.profiles and not set(svc.profiles) & set(profiles):
+            continue
         if svc.is_router:
             args = svc.command
             if len(args) != 2 or args[0] not in ("-c", "--config"):
                 raise ConfigError(
                     f"services.{svc.name}: the router's command must be ['-c', FILE], got {args!r}"
                 )
-            argv = _hiermap_argv(["router", "--config", mapper.zenoh_config(args[1], svc)])
+            config = mapper.zenoh_config(args[1], svc)
+            listen = json.loads(Path(config).read_text())["listen"]["endpoints"]
+            listen = listen if isinstance(listen, list) else listen.get("router", [])
+            if not listen:
+                raise ConfigError(f"services.{svc.name}: router config {args[1]!r} has no listen/endpoints")
+            argv = _hiermap_argv(["router", "--config", config, "--listen", listen[0]])
         elif svc.built or (svc.image or "").split("/")[-1].startswith("hiermap"):
             argv = _hiermap_argv([mapper.value(a, svc) for a in svc.command])
         else:
@@ -353,166 +374,3 @@ def _dependency_order(project: ComposeProject) -> list[ComposeService]:
     for name in project.services:
         visit(name, ())
     return order
-
-
-@dataclass
-class RunResult:
-    ok: bool
-    message: str
-    exit_codes: dict[str, int | None]
-    restarts: dict[str, int]
-
-
-class Supervisor:
-    """Start the planned processes in dependency order, watch them, always stop them all.
-
-    Restart policy as in compose, except that a process exiting 0 is never restarted (a finished
-    replay is not replayed again). The run completes when `exit_code_from` exits (its code is the
-    result, as `docker compose up --exit-code-from`) and, if given, `complete()` is true.
-    """
-
-    def __init__(
-        self,
-        plans: list[LocalProcess],
-        log_dir: Path,
-        *,
-        timeout_s: float,
-        exit_code_from: str | None,
-        max_restarts: int = 3,
-        poll_s: float = 0.1,
-    ) -> None:
-        names = {p.name for p in plans}
-        if exit_code_from is not None and exit_code_from not in names:
-            raise ConfigError(
-                f"exit-code-from {exit_code_from!r} is not a service; choose one of {sorted(names)}"
-            )
-        self.plans = {p.name: p for p in plans}
-        self.log_dir = log_dir
-        self.timeout_s = timeout_s
-        self.exit_code_from = exit_code_from
-        self.max_restarts = max_restarts
-        self.poll_s = poll_s
-        self.procs: dict[str, Any] = {}
-        self.exit_codes: dict[str, int | None] = {}
-        self.restarts: dict[str, int] = {p.name: 0 for p in plans}
-
-    def _start(self, name: str) -> None:
-        import subprocess
-
-        plan = self.plans[name]
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        log = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - owned by the child's lifetime
-        self.procs[name] = subprocess.Popen(
-            plan.argv,
-            env=plan.env,
-            cwd=plan.cwd,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,
-        )
-        log.close()
-        self.exit_codes[name] = None
-
-    def log_tail(self, name: str, lines: int = 12) -> str:
-        path = self.log_dir / f"{name}.log"
-        text = path.read_text(errors="replace").splitlines() if path.exists() else []
-        return "\n".join(f"    {line}" for line in text[-lines:])
-
-    def _condition_met(self, dep: str, condition: str) -> bool:
-        import subprocess
-
-        proc = self.procs.get(dep)
-        if proc is None:
-            return False
-        if condition == "service_completed_successfully":
-            return proc.poll() == 0
-        if condition == "service_healthy" and self.plans[dep].healthcheck:
-            plan = self.plans[dep]
-            try:
-                done = subprocess.run(
-                    plan.healthcheck, env=plan.env, cwd=plan.cwd, capture_output=True, timeout=30
-                )
-            except subprocess.TimeoutExpired:
-                return False
-            return done.returncode == 0
-        return True
-
-    def _check(self, name: str) -> str | None:
-        """Reap/restart one process; return a failure message when the run cannot continue."""
-        proc = self.procs[name]
-        code = proc.poll()
-        if code is None or self.exit_codes.get(name) is not None:
-            return None
-        self.exit_codes[name] = code
-        if code == 0 or name == self.exit_code_from:
-            return None
-        policy = self.plans[name].restart
-        if policy in ("on-failure", "always", "unless-stopped") and self.restarts[name] < self.max_restarts:
-            self.restarts[name] += 1
-            self._start(name)
-            return None
-        tail = self.log_tail(name)
-        return f"service {name!r} exited with code {code} (restart: {policy}); last log lines:\n{tail}"
-
-    def run(self, complete: Any = None) -> RunResult:
-        import time
-
-        deadline = time.monotonic() + self.timeout_s
-        pending = list(self.plans)
-        try:
-            while time.monotonic() < deadline:
-                for name in list(pending):
-                    deps = self.plans[name].depends_on
-                    if all(self._condition_met(d, c) for d, c in deps.items()):
-                        self._start(name)
-                        pending.remove(name)
-                for name in list(self.procs):
-                    failure = self._check(name)
-                    if failure:
-                        return self._result(False, failure)
-                target = self.exit_codes.get(self.exit_code_from) if self.exit_code_from else None
-                if target is not None:
-                    if target != 0:
-                        return self._result(
-                            False,
-                            f"service {self.exit_code_from!r} exited with code {target}; last log "
-                            f"lines:\n{self.log_tail(self.exit_code_from)}",
-                        )
-                    if complete is None or complete():
-                        return self._result(True, f"service {self.exit_code_from!r} completed (exit 0)")
-                elif self.exit_code_from is None and not pending and complete is not None and complete():
-                    return self._result(True, "completion condition met")
-                time.sleep(self.poll_s)  # polling interval of the supervision loop, not a synchronization
-            running = [n for n, p in self.procs.items() if p.poll() is None]
-            waiting = f"; never started (dependencies not met): {pending}" if pending else ""
-            return self._result(
-                False,
-                f"scenario did not complete within {self.timeout_s:g} s; still running: {running}"
-                f"{waiting}; logs in {self.log_dir}",
-            )
-        finally:
-            self.stop_all()
-
-    def _result(self, ok: bool, message: str) -> RunResult:
-        return RunResult(ok, message, dict(self.exit_codes), dict(self.restarts))
-
-    def stop_all(self, grace_s: float = 5.0) -> None:
-        """SIGTERM every process group we started (reverse start order), SIGKILL after `grace_s`."""
-        import signal
-        import subprocess
-
-        procs = list(self.procs.items())[::-1]
-        for _, proc in procs:
-            if proc.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(proc.pid, signal.SIGTERM)
-        for name, proc in procs:
-            try:
-                proc.wait(timeout=grace_s)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-            if self.exit_codes.get(name) is None:
-                self.exit_codes[name] = proc.returncode

@@ -1,0 +1,198 @@
+# hiermap fleet: one Zenoh router, one UAV, two UGVs, each stage its own container.
+#
+#   docker compose -f deploy/docker-compose.yml up --build --exit-code-from ugv2-ingest
+#   docker compose -f deploy/docker-compose.yml run --rm operator status      # who is alive
+#   hiermap compose-run deploy/docker-compose.yml --timeout 300               # same, no Docker
+#
+# Every container gets its Zenoh client config from ZENOH_CONFIG (deploy/zenoh/<role>.json5:
+# explicit router endpoint, no multicast, user/password of its role); the router enforces the
+# access control of deploy/zenoh/router.json5. See docs/deploy.md.
+name: hiermap
+
+x-hiermap:
+  # read by `hiermap compose-run` only (docker compose ignores x- keys): the participant whose
+  # credentials observe the scenario (beliefs for the last replayed frame of every vehicle)
+  observer: operator
+
+x-service: &service
+  image: hiermap:0.1.0
+  build:
+    context: ..
+    dockerfile: deploy/Dockerfile
+  restart: on-failure
+  depends_on:
+    router:
+      condition: service_started
+  healthcheck: &health
+    interval: 5s
+    timeout: 10s
+    retries: 5
+    start_period: 5s
+
+x-ugv1: &ugv1
+  ZENOH_CONFIG: /etc/zenoh/ugv1.json5
+  HIERMAP_VEHICLE: ugv1
+x-ugv2: &ugv2
+  ZENOH_CONFIG: /etc/zenoh/ugv2.json5
+  HIERMAP_VEHICLE: ugv2
+
+x-mounts: &mounts
+  - ./zenoh:/etc/zenoh:ro
+  - ../recordings:/recordings:ro
+  - journals:/var/lib/hiermap
+
+services:
+  router:
+    image: eclipse/zenoh:1.10.2
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes:
+      - ./zenoh:/etc/zenoh:ro
+    ports:
+      - "7447:7447"
+    restart: unless-stopped
+
+  # ---------------------------------------------------------------- UAV: georeferenced top view
+  uav1:
+    <<: *service
+    command: ["service", "uav", "--vehicle", "uav1"]
+    environment:
+      ZENOH_CONFIG: /etc/zenoh/uav1.json5
+      HIERMAP_VEHICLE: uav1
+      HIERMAP_UAV_IMAGE: ${HIERMAP_UAV_IMAGE:-/recordings/jungle-uav.mcap}
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "status", "--vehicle", "uav1", "--service", "uav"]
+
+  # ---------------------------------------------------------------- UGV 1
+  ugv1-segmentation:
+    <<: *service
+    command: ["service", "segmentation", "--vehicle", "ugv1"]
+    environment: *ugv1
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "status", "--vehicle", "ugv1", "--service", "segmentation"]
+  ugv1-eigenspace:
+    <<: *service
+    command: ["service", "eigenspace", "--vehicle", "ugv1"]
+    environment: *ugv1
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "status", "--vehicle", "ugv1", "--service", "eigenspace"]
+  ugv1-bayes:
+    <<: *service
+    command: ["service", "bayes", "--vehicle", "ugv1"]
+    environment: *ugv1
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "status", "--vehicle", "ugv1", "--service", "bayes"]
+  ugv1-lcai:
+    <<: *service
+    command: ["service", "lcai", "--vehicle", "ugv1"]
+    environment: *ugv1
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "status", "--vehicle", "ugv1", "--service", "lcai"]
+  ugv1-recorder:
+    <<: *service
+    command: ["service", "recorder", "--vehicle", "ugv1"]
+    environment:
+      <<: *ugv1
+      HIERMAP_JOURNAL: /var/lib/hiermap/ugv1.mcap
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "status", "--vehicle", "ugv1", "--service", "recorder"]
+  ugv1-ingest:
+    <<: *service
+    # the replay starts once every stage of the vehicle is alive (nothing published is lost)
+    command: ["service", "ingest", "--vehicle", "ugv1"]
+    environment:
+      <<: *ugv1
+      HIERMAP_REPLAY: ${UGV1_RECORDING:-/recordings/jungle-ugv1.mcap}
+    volumes: *mounts
+    depends_on:
+      router: {condition: service_started}
+      ugv1-segmentation: {condition: service_healthy}
+      ugv1-eigenspace: {condition: service_healthy}
+      ugv1-bayes: {condition: service_healthy}
+      ugv1-lcai: {condition: service_healthy}
+      ugv1-recorder: {condition: service_healthy}
+      uav1: {condition: service_healthy}
+
+  # ---------------------------------------------------------------- UGV 2
+  ugv2-segmentation:
+    <<: *service
+    command: ["service", "segmentation", "--vehicle", "ugv2"]
+    environment: *ugv2
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "status", "--vehicle", "ugv2", "--service", "segmentation"]
+  ugv2-eigenspace:
+    <<: *service
+    command: ["service", "eigenspace", "--vehicle", "ugv2"]
+    environment: *ugv2
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "status", "--vehicle", "ugv2", "--service", "eigenspace"]
+  ugv2-bayes:
+    <<: *service
+    command: ["service", "bayes", "--vehicle", "ugv2"]
+    environment: *ugv2
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "status", "--vehicle", "ugv2", "--service", "bayes"]
+  ugv2-lcai:
+    <<: *service
+    command: ["service", "lcai", "--vehicle", "ugv2"]
+    environment: *ugv2
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "status", "--vehicle", "ugv2", "--service", "lcai"]
+  ugv2-recorder:
+    <<: *service
+    command: ["service", "recorder", "--vehicle", "ugv2"]
+    environment:
+      <<: *ugv2
+      HIERMAP_JOURNAL: /var/lib/hiermap/ugv2.mcap
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "status", "--vehicle", "ugv2", "--service", "recorder"]
+  ugv2-ingest:
+    <<: *service
+    command: ["service", "ingest", "--vehicle", "ugv2"]
+    environment:
+      <<: *ugv2
+      HIERMAP_REPLAY: ${UGV2_RECORDING:-/recordings/jungle-ugv2.mcap}
+    volumes: *mounts
+    depends_on:
+      router: {condition: service_started}
+      ugv2-segmentation: {condition: service_healthy}
+      ugv2-eigenspace: {condition: service_healthy}
+      ugv2-bayes: {condition: service_healthy}
+      ugv2-lcai: {condition: service_healthy}
+      ugv2-recorder: {condition: service_healthy}
+      uav1: {condition: service_healthy}
+
+  # ---------------------------------------------------------------- operator side (on demand)
+  operator:
+    <<: *service
+    profiles: ["tools"]
+    restart: "no"
+    command: ["status"]
+    environment:
+      ZENOH_CONFIG: /etc/zenoh/operator.json5
+    volumes:
+      - ./zenoh:/etc/zenoh:ro
+
+volumes:
+  journals:

@@ -1,0 +1,125 @@
+"""`hiermap compose-run`: run deploy/docker-compose.yml as local processes (no Docker engine needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from hiermap.errors import HiermapError
+
+
+class ComposeRunError(HiermapError):
+    """The compose scenario did not complete (a service failed, or the deadline passed)."""
+
+
+def _vehicle_of(argv: list[str], env: dict[str, str]) -> str | None:
+    if "--vehicle" in argv and argv.index("--vehicle") + 1 < len(argv):
+        return argv[argv.index("--vehicle") + 1]
+    return env.get("HIERMAP_VEHICLE")
+
+
+_HELP = (
+    "Run the services of a docker-compose file as local processes against a Python Zenoh router "
+    "(no Docker engine needed).\n\n"
+    "Same commands and environment as in the containers, rewritten for loopback (rules in "
+    "docs/deploy.md): tcp/router:7447 becomes tcp/127.0.0.1:<free port>, bind mounts become repo "
+    "paths, named volumes fresh directories, Zenoh configs are rewritten copies.\n\n"
+    "Services start in depends_on order (healthchecks honoured) and restart by their restart policy. "
+    "Complete when every `service ingest` exited 0 and, observed with the credentials of the "
+    "x-hiermap.observer service, a belief for the last replayed frame of every vehicle arrived "
+    "(with --exit-code-from: when that service exits 0). Exit 0 when complete; otherwise exit 2 "
+    "naming the failing service with its last log lines. Every process is stopped at the end.\n\n"
+    "Example:  hiermap compose-run deploy/docker-compose.yml --timeout 300"
+)
+
+
+def register(app: typer.Typer, bench: typer.Typer) -> None:
+    @app.command("compose-run", help=_HELP)
+    def compose_run(
+        compose_file: Path = typer.Argument(
+            Path("deploy/docker-compose.yml"), help="The compose file to run (default: the deployed one)."
+        ),
+        timeout: float = typer.Option(600.0, "--timeout", min=1, help="Deadline of the whole scenario, s."),
+        run_dir: Path | None = typer.Option(
+            None,
+            "--run-dir",
+            help="Where logs, rewritten Zenoh configs and named volumes go (default: temp).",
+        ),
+        exit_code_from: str | None = typer.Option(
+            None, "--exit-code-from", help="Complete when this service exits (its code is the result)."
+        ),
+        profile: list[str] = typer.Option([], "--profile", help="Also run services of this compose profile."),
+        dry_run: bool = typer.Option(
+            False, "--dry-run", help="Print the local command of every service; run none."
+        ),
+    ) -> None:
+        import tempfile
+
+        from services.compose import load_compose, plan_local
+        from services.compose_run import ScenarioWatcher, Supervisor
+
+        project = load_compose(compose_file)
+        base = run_dir or Path(tempfile.mkdtemp(prefix="hiermap-compose-"))
+        base.mkdir(parents=True, exist_ok=True)
+        plans, mapper = plan_local(project, base, tuple(profile))
+        if dry_run:
+            for p in plans:
+                changed = {
+                    k: v for k, v in p.env.items() if project.services[p.name].environment.get(k) is not None
+                }
+                typer.echo(f"{p.name}: {' '.join(p.argv[1:])}  {changed or ''}")
+            return
+        ingests = {p.name: _vehicle_of(p.argv, p.env) for p in plans if p.argv[3:5] == ["service", "ingest"]}
+        if exit_code_from is None and not ingests:
+            raise ComposeRunError(
+                f"{compose_file}: no `service ingest` to wait for; pass --exit-code-from SERVICE to choose "
+                "the service whose exit completes the run"
+            )
+        watcher: ScenarioWatcher | None = None
+        routers = [p.name for p in plans if project.services[p.name].is_router]
+        if exit_code_from is None:
+            observer = (project.extensions.get("x-hiermap") or {}).get("observer")
+            if (
+                observer not in project.services
+                or "ZENOH_CONFIG" not in project.services[observer].environment
+            ):
+                raise ComposeRunError(
+                    f"{compose_file}: x-hiermap.observer must name a service with ZENOH_CONFIG, "
+                    f"got {observer!r}"
+                )
+            svc = project.services[observer]
+            watcher = ScenarioWatcher(mapper.zenoh_config(svc.environment["ZENOH_CONFIG"], svc))
+
+        def started(name: str) -> None:  # the observer subscribes before any replay can start
+            import time
+
+            if watcher is not None and name in routers:
+                watcher.open(time.monotonic() + 30)
+
+        def complete() -> bool:
+            codes = supervisor.exit_codes
+            return (
+                watcher is not None
+                and all(codes.get(n) == 0 for n in ingests)
+                and watcher.done(sorted(v for v in ingests.values() if v))
+            )
+
+        supervisor = Supervisor(
+            plans, base / "logs", timeout_s=timeout, exit_code_from=exit_code_from, on_started=started
+        )
+        typer.echo(f"compose-run: {len(plans)} services, logs in {base / 'logs'}")
+        try:
+            result = supervisor.run(complete if watcher is not None else None)
+        finally:
+            summary = watcher.summary() if watcher is not None else ""
+            if watcher is not None:
+                watcher.close()
+        for name, code in result.exit_codes.items():
+            extra = f", restarted {result.restarts[name]}x" if result.restarts.get(name) else ""
+            typer.echo(f"  {name:<22} exit {code}{extra}")
+        if summary:
+            typer.echo(f"  observed: {summary}")
+        if not result.ok:
+            raise ComposeRunError(f"compose-run failed: {result.message}")
+        typer.echo(f"compose-run: complete ({result.message})")

@@ -1,0 +1,251 @@
+"""Supervise the local processes of a compose file and decide when its scenario is complete.
+
+`Supervisor` starts the processes planned by `services.compose.plan_local` in dependency order
+(honouring `depends_on` conditions and healthchecks), restarts failed ones by their restart policy,
+and always stops every process group it started. `ScenarioWatcher` is the completion condition of a
+replay scenario, observed on the wire: a belief for the last replayed frame of every vehicle.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hiermap.errors import ConfigError
+from services.compose import LocalProcess
+
+
+@dataclass
+class RunResult:
+    ok: bool
+    message: str
+    exit_codes: dict[str, int | None]
+    restarts: dict[str, int]
+
+
+class Supervisor:
+    """Start the planned processes in dependency order, watch them, always stop them all.
+
+    Restart policy as in compose, except that a process exiting 0 is never restarted (a finished
+    replay is not replayed again). The run completes when `exit_code_from` exits (its code is the
+    result, as `docker compose up --exit-code-from`) and, if given, `complete()` is true.
+    """
+
+    def __init__(
+        self,
+        plans: list[LocalProcess],
+        log_dir: Path,
+        *,
+        timeout_s: float,
+        exit_code_from: str | None,
+        max_restarts: int = 3,
+        poll_s: float = 0.1,
+        on_started: Any = None,
+    ) -> None:
+        names = {p.name for p in plans}
+        if exit_code_from is not None and exit_code_from not in names:
+            raise ConfigError(
+                f"exit-code-from {exit_code_from!r} is not a service; choose one of {sorted(names)}"
+            )
+        self.plans = {p.name: p for p in plans}
+        self.log_dir = log_dir
+        self.timeout_s = timeout_s
+        self.exit_code_from = exit_code_from
+        self.max_restarts = max_restarts
+        self.poll_s = poll_s
+        self.on_started = on_started  # called with a service name after its first start
+        self.procs: dict[str, Any] = {}
+        self.exit_codes: dict[str, int | None] = {}
+        self.restarts: dict[str, int] = {p.name: 0 for p in plans}
+
+    def _start(self, name: str) -> None:
+        plan = self.plans[name]
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - owned by the child's lifetime
+        self.procs[name] = subprocess.Popen(
+            plan.argv,
+            env=plan.env,
+            cwd=plan.cwd,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+        log.close()
+        self.exit_codes[name] = None
+
+    def log_tail(self, name: str, lines: int = 12) -> str:
+        path = self.log_dir / f"{name}.log"
+        text = path.read_text(errors="replace").splitlines() if path.exists() else []
+        return "\n".join(f"    {line}" for line in text[-lines:])
+
+    def _condition_met(self, dep: str, condition: str) -> bool:
+        proc = self.procs.get(dep)
+        if proc is None:
+            return False
+        if condition == "service_completed_successfully":
+            return proc.poll() == 0
+        if condition == "service_healthy" and self.plans[dep].healthcheck:
+            plan = self.plans[dep]
+            try:
+                done = subprocess.run(
+                    plan.healthcheck, env=plan.env, cwd=plan.cwd, capture_output=True, timeout=30
+                )
+            except subprocess.TimeoutExpired:
+                return False
+            return done.returncode == 0
+        return True
+
+    def _check(self, name: str) -> str | None:
+        """Reap/restart one process; return a failure message when the run cannot continue."""
+        proc = self.procs[name]
+        code = proc.poll()
+        if code is None or self.exit_codes.get(name) is not None:
+            return None
+        self.exit_codes[name] = code
+        if code == 0:
+            return None
+        policy = self.plans[name].restart
+        if policy in ("on-failure", "always", "unless-stopped") and self.restarts[name] < self.max_restarts:
+            self.restarts[name] += 1
+            self._start(name)
+            return None
+        if name == self.exit_code_from:
+            return None  # its code is the run's result
+        tail = self.log_tail(name)
+        return f"service {name!r} exited with code {code} (restart: {policy}); last log lines:\n{tail}"
+
+    def run(self, complete: Any = None) -> RunResult:
+        deadline = time.monotonic() + self.timeout_s
+        pending = list(self.plans)
+        try:
+            while time.monotonic() < deadline:
+                for name in list(pending):
+                    deps = self.plans[name].depends_on
+                    if all(self._condition_met(d, c) for d, c in deps.items()):
+                        self._start(name)
+                        pending.remove(name)
+                        if self.on_started is not None:
+                            self.on_started(name)
+                for name in list(self.procs):
+                    failure = self._check(name)
+                    if failure:
+                        return self._result(False, failure)
+                target = self.exit_codes.get(self.exit_code_from) if self.exit_code_from else None
+                if target is not None:
+                    if target != 0:
+                        return self._result(
+                            False,
+                            f"service {self.exit_code_from!r} exited with code {target}; last log "
+                            f"lines:\n{self.log_tail(self.exit_code_from)}",
+                        )
+                    if complete is None or complete():
+                        return self._result(True, f"service {self.exit_code_from!r} completed (exit 0)")
+                elif self.exit_code_from is None and not pending and complete is not None and complete():
+                    return self._result(True, "completion condition met")
+                time.sleep(self.poll_s)  # polling interval of the supervision loop, not a synchronization
+            running = [n for n, p in self.procs.items() if p.poll() is None]
+            waiting = f"; never started (dependencies not met): {pending}" if pending else ""
+            return self._result(
+                False,
+                f"scenario did not complete within {self.timeout_s:g} s; still running: {running}"
+                f"{waiting}; logs in {self.log_dir}",
+            )
+        finally:
+            self.stop_all()
+
+    def _result(self, ok: bool, message: str) -> RunResult:
+        return RunResult(ok, message, dict(self.exit_codes), dict(self.restarts))
+
+    def stop_all(self, grace_s: float = 5.0) -> None:
+        """SIGTERM every process group we started (reverse start order), SIGKILL after `grace_s`."""
+        procs = list(self.procs.items())[::-1]
+        for _, proc in procs:
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGTERM)
+        for name, proc in procs:
+            try:
+                proc.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            if self.exit_codes.get(name) is None:
+                self.exit_codes[name] = proc.returncode
+
+
+class ScenarioWatcher:
+    """The completion condition of a replay scenario, observed on the wire as one participant.
+
+    Subscribes (before any replay starts) to `<prefix>/*/frame` and `<prefix>/*/belief` and keeps the
+    highest seq of each per vehicle. `done(vehicles)` is true once, for every vehicle, a belief for
+    the last frame seq seen has arrived; the supervisor combines it with "every ingest exited 0".
+    """
+
+    def __init__(self, zenoh_config_path: str, prefix: str = "hiermap") -> None:
+        self.config_path = zenoh_config_path
+        self.prefix = prefix
+        self.frames: dict[str, int] = {}
+        self.beliefs: dict[str, int] = {}
+        self.rejected = 0
+        self._session: Any = None
+        self._lock = threading.Lock()
+
+    def _on_sample(self, sample: Any) -> None:
+        from schemas.codec import decode_any
+
+        parts = str(sample.key_expr).split("/")
+        try:
+            seq = int(decode_any(sample.payload.to_bytes(), str(sample.encoding) or None).seq)
+        except Exception:  # a payload this observer cannot decode does not count
+            self.rejected += 1
+            return
+        table = self.frames if parts[-1] == "frame" else self.beliefs
+        with self._lock:
+            table[parts[-2]] = max(seq, table.get(parts[-2], -1))
+
+    def open(self, deadline_s: float) -> None:
+        """Open the session, retrying until the router accepts or `deadline_s` (monotonic) passes."""
+        import zenoh
+
+        conf = zenoh.Config.from_file(self.config_path)
+        conf.insert_json5("connect/timeout_ms", "0")
+        last: Exception | None = None
+        while time.monotonic() < deadline_s:
+            try:
+                self._session = zenoh.open(conf)
+                break
+            except Exception as exc:  # the router is not listening yet
+                last = exc
+                time.sleep(0.2)  # retry interval while waiting for the router, not a synchronization
+        if self._session is None:
+            raise ConfigError(f"compose-run: could not reach the router as the observer: {last}")
+        for suffix in ("frame", "belief"):
+            self._session.declare_subscriber(f"{self.prefix}/*/{suffix}", self._on_sample)
+
+    def done(self, vehicles: list[str]) -> bool:
+        with self._lock:
+            return all(v in self.frames and self.beliefs.get(v, -1) >= self.frames[v] for v in vehicles)
+
+    def summary(self) -> str:
+        with self._lock:
+            return (
+                ", ".join(
+                    f"{v}: last frame seq {self.frames[v]}, last belief seq {self.beliefs.get(v, 'none')}"
+                    for v in sorted(self.frames)
+                )
+                or "no frames seen"
+            )
+
+    def close(self) -> None:
+        if self._session is not None:
+            self._session.close()
+            self._session = None
