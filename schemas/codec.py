@@ -195,12 +195,12 @@ def _build(cls: type[M], header: dict[str, Any], data: bytes, pos: int) -> M:
         else:
             values[name] = np.frombuffer(data, dtype, count, pos).reshape(shape).copy()
         pos += nbytes + _pad(nbytes)
-    if pos < len(data) - 7:
-        raise DecodeError(f"{owner}: {len(data) - pos} trailing bytes after the last array")
     for s in spec.scalars:
         if s.kind == "bytes" and s.name not in values:
             raise DecodeError(f"{owner}.{s.name}: required bytes field is missing")
     dims = check_arrays(owner, spec, cls.DIM_CAPS, values, DecodeError)
+    if pos != len(data):
+        raise DecodeError(f"{owner}: {len(data) - pos} trailing bytes after the last array")
     try:
         cls.cross_check(values, dims, DecodeError)
     except DecodeError:

@@ -292,8 +292,8 @@ def _explain(where: str, a: np.ndarray, a_spec: Arr, err: type[Exception]) -> No
     if a_spec.ge is not None:
         n_bad = int(np.count_nonzero(a < a_spec.ge))
         if n_bad:
-            raise err(f"{where}: {n_bad} values below the minimum {a_spec.ge} (min {a.min()!r})")
+            raise err(f"{where}: {n_bad} values below the minimum {a_spec.ge} (min {float(a.min())!r})")
     if a_spec.le is not None:
         n_bad = int(np.count_nonzero(a > a_spec.le))
         if n_bad:
-            raise err(f"{where}: {n_bad} values above the maximum {a_spec.le} (max {a.max()!r})")
+            raise err(f"{where}: {n_bad} values above the maximum {a_spec.le} (max {float(a.max())!r})")
