@@ -138,6 +138,7 @@ def test_wrong_unknown_or_missing_credentials_are_refused_at_open(router: str) -
         ("ugv2", "hiermap/ugv1/frame", "hiermap/ugv2/frame"),
         ("uav1", "hiermap/ugv1/frame", "hiermap/uav/uav1/image"),
         ("uav1", "hiermap/uav/uav2/image", "hiermap/uav/uav1/image"),
+        ("uav1", "hiermap/ugv1/diag", "hiermap/uav1/diag"),  # a UAV's services keep diag under its name
         ("operator", "hiermap/ugv1/belief", None),
     ],
 )
@@ -210,15 +211,29 @@ def test_queries_reach_only_the_owners_queryable(router: str) -> None:
         assert _replies(uav, key) == ["from-ugv2"]
 
 
+def test_wildcard_queries_are_answered_by_the_owners_only(router: str) -> None:
+    """lcai asks `hiermap/uav/*/image` for every UAV's cached image: the UAV answers, a UGV posing
+    as a UAV (a queryable on the same wildcard) is not even declared."""
+    images = "hiermap/uav/*/image"
+    with _open("uav1", router) as uav, _open("ugv2", router) as impostor, _open("ugv1", router) as lcai:
+        impostor.declare_queryable(images, lambda q: q.reply("hiermap/uav/uav9/image", "fake"))
+        uav.declare_queryable("hiermap/uav/uav1/image", lambda q: q.reply("hiermap/uav/uav1/image", "real"))
+        deadline = time.monotonic() + 5
+        got = _replies(lcai, images)
+        while "real" not in got and time.monotonic() < deadline:
+            got = _replies(lcai, images)
+        assert got == ["real"], got
+
+
 def test_liveliness_tokens_only_under_own_prefix(router: str) -> None:
     with _open("operator", router) as operator, _open("ugv1", router) as ugv1, _open("uav1", router) as uav1:
         tokens = [
             ugv1.liveliness().declare_token("hiermap/ugv2/alive/bayes"),  # forbidden
             uav1.liveliness().declare_token("hiermap/ugv1/alive/uav"),  # forbidden
             ugv1.liveliness().declare_token("hiermap/ugv1/alive/bayes"),  # allowed
-            uav1.liveliness().declare_token("hiermap/uav/uav1/alive/uav"),  # allowed
+            uav1.liveliness().declare_token("hiermap/uav1/alive/uav"),  # allowed: what the uav service holds
         ]
-        expected = {"hiermap/ugv1/alive/bayes", "hiermap/uav/uav1/alive/uav"}
+        expected = {"hiermap/ugv1/alive/bayes", "hiermap/uav1/alive/uav"}
         deadline = time.monotonic() + 5
         seen: set[str] = set()
         while not expected <= seen and time.monotonic() < deadline:
