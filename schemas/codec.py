@@ -18,15 +18,15 @@ symbol consistency, caps and finiteness (the rules of `schemas.fields`) and rais
 
 from __future__ import annotations
 
-import json
 import struct
 from typing import Any, TypeVar
 
 import numpy as np
+from pydantic_core import from_json, to_json
 
 from schemas.base import WireMessage
 from schemas.errors import DecodeError, MessageError
-from schemas.fields import check_arrays, check_scalar
+from schemas.fields import Arr, check_arrays, check_scalar
 from schemas.messages import BY_SCHEMA_ID
 
 MAGIC = b"HMW1"
@@ -64,7 +64,7 @@ def encode(msg: WireMessage) -> bytes:
             continue
         descr.append([name, a_spec.np_dtype.str, list(a.shape)])
         blobs.append(np.ascontiguousarray(a).tobytes())
-    header = json.dumps({"s": cls.SCHEMA_ID, "f": scalars, "a": descr}, separators=(",", ":")).encode()
+    header = to_json({"s": cls.SCHEMA_ID, "f": scalars, "a": descr}, inf_nan_mode="constants")
     parts = [MAGIC, _U32.pack(len(header)), header, b"\0" * _pad(8 + len(header))]
     for blob in blobs:
         parts.append(blob)
@@ -93,8 +93,8 @@ def _header(data: bytes, expected: str) -> tuple[dict[str, Any], int]:
             f"{expected}: header length {hlen} does not fit a payload of {len(data)} bytes (truncated?)"
         )
     try:
-        header = json.loads(bytes(data[8 : 8 + hlen]))
-    except (ValueError, UnicodeDecodeError) as exc:
+        header = from_json(data[8 : 8 + hlen], allow_inf_nan=True)
+    except ValueError as exc:
         raise DecodeError(f"{expected}: header is not valid JSON ({exc})") from None
     if (
         not isinstance(header, dict)
@@ -138,69 +138,83 @@ def decode_any(data: bytes, encoding: str | None = None) -> WireMessage:
     return _build(BY_SCHEMA_ID[schema_id], header, data, pos)
 
 
+_BlobTable = tuple[dict[str, Any], dict[str, tuple[str, int, Any]], frozenset[str]]
+_BLOBS: dict[type, _BlobTable] = {}
+
+
+def _blob_table(cls: type[WireMessage]) -> _BlobTable:
+    """Per class: field-order template, payload entries name -> (dtype str, ndim, spec), scalar names."""
+    table = _BLOBS.get(cls)
+    if table is None:
+        spec = cls._spec
+        blobs: dict[str, tuple[str, int, Any]] = {}
+        blobs.update({n: (a.np_dtype.str, len(a.shape), a) for n, a in spec.arrays})
+        blobs.update({sc.name: ("|u1", 1, sc) for sc in spec.scalars if sc.kind == "bytes"})
+        scalars = frozenset(sc.name for sc in spec.scalars if sc.kind != "bytes")
+        table = _BLOBS[cls] = (dict.fromkeys(cls.model_fields), blobs, scalars)
+    return table
+
+
 def _build(cls: type[M], header: dict[str, Any], data: bytes, pos: int) -> M:
     owner = cls.__name__
     spec = cls._spec
+    template, blobs, scalar_names = _blob_table(cls)
     fields = header["f"]
-    values: dict[str, Any] = {}
-    for key in fields:
-        if key not in spec.by_name or spec.by_name[key].kind == "bytes":
-            raise DecodeError(f"{owner}: unknown scalar field {str(key)[:40]!r} in the header")
-    for s in spec.scalars:
-        if s.kind == "bytes":
+    if not fields.keys() <= scalar_names:
+        extra = sorted(str(k)[:40] for k in fields.keys() - scalar_names)
+        raise DecodeError(f"{owner}: unknown scalar field {extra[0]!r} in the header")
+    values = dict(template)
+    for sc in spec.scalars:
+        if sc.kind == "bytes":
             continue
-        if s.name in fields:
-            values[s.name] = check_scalar(owner, s, fields[s.name], DecodeError)
-        elif s.required:
-            raise DecodeError(f"{owner}.{s.name}: required field is missing")
+        name = sc.name
+        if name in fields:
+            values[name] = check_scalar(owner, sc, fields[name], DecodeError)
+        elif sc.required:
+            raise DecodeError(f"{owner}.{name}: required field is missing")
         else:
-            values[s.name] = s.default
-    for name, _ in spec.arrays:
-        values[name] = None
+            values[name] = sc.default
     pos += _pad(pos)
+    size = len(data)
     seen: set[str] = set()
     for entry in header["a"]:
-        if not (
-            isinstance(entry, list)
-            and len(entry) == 3
-            and isinstance(entry[0], str)
-            and isinstance(entry[2], list)
-        ):
+        if type(entry) is not list or len(entry) != 3:
             raise DecodeError(f"{owner}: bad array descriptor {str(entry)[:60]}")
         name, dt, shape = entry
-        where = f"{owner}.{name}"
+        known = blobs.get(name) if type(name) is str else None
+        if known is None:
+            raise DecodeError(f"{owner}.{str(name)[:40]}: unknown array field")
         if name in seen:
-            raise DecodeError(f"{where}: array appears twice")
+            raise DecodeError(f"{owner}.{name}: array appears twice")
         seen.add(name)
-        s = spec.by_name.get(name)
-        if name not in spec.array_names and (s is None or s.kind != "bytes"):
-            raise DecodeError(f"{where}: unknown array field")
-        dtype = _DTYPES.get(dt) if isinstance(dt, str) else None
-        if dtype is None:
-            raise DecodeError(f"{where}: dtype {str(dt)[:20]!r} is not one of {sorted(_DTYPES)}")
-        if not all(isinstance(n, int) and not isinstance(n, bool) and 0 <= n <= 2**31 for n in shape):
-            raise DecodeError(f"{where}: bad shape {str(shape)[:60]}")
+        want_dt, ndim, field_spec = known
+        if dt != want_dt:
+            shown = repr(str(dt)[:20]) if dt not in _DTYPES else dt
+            raise DecodeError(f"{owner}.{name}: dtype {shown} is not the required {np.dtype(want_dt).name}")
+        if type(shape) is not list or len(shape) != ndim:
+            raise DecodeError(f"{owner}.{name}: shape {str(shape)[:60]} must be a list of {ndim} lengths")
         count = 1
         for n in shape:
+            if type(n) is not int or not 0 <= n <= 2**31:
+                raise DecodeError(f"{owner}.{name}: bad shape {str(shape)[:60]}")
             count *= n
-        nbytes = count * dtype.itemsize
-        if pos + nbytes > len(data):
+        nbytes = count * _DTYPES[dt].itemsize
+        if pos + nbytes > size:
             raise DecodeError(
-                f"{where}: needs {nbytes} bytes at offset {pos} but the payload has {len(data)} (truncated?)"
+                f"{owner}.{name}: needs {nbytes} bytes at offset {pos} of a {size}-byte payload (truncated?)"
             )
-        if s is not None:  # a bytes field
-            if dt != "|u1" or len(shape) != 1:
-                raise DecodeError(f"{where}: bytes field must be '|u1' with one axis, got {dt} {shape}")
-            values[name] = check_scalar(owner, s, bytes(data[pos : pos + nbytes]), DecodeError)
+        if dt == "|u1" and not isinstance(field_spec, Arr):  # a bytes field
+            values[name] = check_scalar(owner, field_spec, bytes(data[pos : pos + nbytes]), DecodeError)
         else:
-            values[name] = np.frombuffer(data, dtype, count, pos).reshape(shape).copy()
-        pos += nbytes + _pad(nbytes)
-    for s in spec.scalars:
-        if s.kind == "bytes" and s.name not in values:
-            raise DecodeError(f"{owner}.{s.name}: required bytes field is missing")
+            arr = np.frombuffer(data, dt, count, pos).copy()
+            values[name] = arr if ndim == 1 else arr.reshape(shape)
+        pos += nbytes + (-nbytes) % 8
+    for sc in spec.scalars:
+        if sc.kind == "bytes" and sc.name not in seen:
+            raise DecodeError(f"{owner}.{sc.name}: required bytes field is missing")
     dims = check_arrays(owner, spec, cls.DIM_CAPS, values, DecodeError)
-    if pos != len(data):
-        raise DecodeError(f"{owner}: {len(data) - pos} trailing bytes after the last array")
+    if pos != size:
+        raise DecodeError(f"{owner}: {size - pos} trailing bytes after the last array")
     try:
         cls.cross_check(values, dims, DecodeError)
     except DecodeError:
@@ -213,7 +227,7 @@ def _build(cls: type[M], header: dict[str, Any], data: bytes, pos: int) -> M:
 def _construct(cls: type[M], values: dict[str, Any]) -> M:
     """`model_construct` without its per-field alias handling: every field is present and valid."""
     m = cls.__new__(cls)
-    _setattr(m, "__dict__", {k: values[k] for k in cls.model_fields})
+    _setattr(m, "__dict__", values)
     _setattr(m, "__pydantic_fields_set__", set(values))
     _setattr(m, "__pydantic_extra__", None)
     _setattr(m, "__pydantic_private__", None)

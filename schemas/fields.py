@@ -265,19 +265,43 @@ def check_arrays(
                 raise err(f"{where}: {want}={got} exceeds the cap of {cap}")
             dims[want] = got
             source[want] = name
-        if a.size == 0 or a.dtype.kind not in "fi":
-            continue
-        if a_spec.nan and a_spec.inf and a_spec.ge is None and a_spec.le is None:
-            continue
-        lo, hi = a.min(), a.max()  # NaN propagates: one pass each, details only on failure
         if (
-            lo != lo
-            or (not a_spec.inf and (lo == -np.inf or hi == np.inf))
-            or (a_spec.ge is not None and lo < a_spec.ge)
-            or (a_spec.le is not None and hi > a_spec.le)
+            a.size == 0
+            or a.dtype.kind not in "fi"
+            or (a_spec.nan and a_spec.inf and a_spec.ge is None and a_spec.le is None)
         ):
+            continue
+        if _bad_values(a, a_spec):
             _explain(where, a, a_spec, err)
     return dims
+
+
+def _bad_values(a: np.ndarray, spec: Arr) -> bool:
+    """Fast screen for NaN / inf / out-of-bound elements (may over-report on float overflow of the
+    sum; `_explain` then finds nothing and accepts). Small arrays go through Python floats."""
+    ge, le = spec.ge, spec.le
+    if a.size <= 16:
+        for v in a.ravel().tolist():
+            if v != v:
+                if not spec.nan:
+                    return True
+                continue
+            if (v == math.inf or v == -math.inf) and not spec.inf:
+                return True
+            if (ge is not None and v < ge) or (le is not None and v > le):
+                return True
+        return False
+    if a.dtype.kind == "f" and not spec.nan and not spec.inf:
+        if not math.isfinite(np.add.reduce(a, axis=None)):  # inf/NaN anywhere makes the sum non-finite
+            return True
+    elif a.dtype.kind == "f" and not spec.nan:
+        lo = a.min()  # NaN propagates through min
+        if lo != lo or (ge is not None and lo < ge):
+            return True
+        ge = None
+    if ge is not None and a.min() < ge:
+        return True
+    return le is not None and a.max() > le
 
 
 def _explain(where: str, a: np.ndarray, a_spec: Arr, err: type[Exception]) -> None:

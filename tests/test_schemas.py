@@ -313,12 +313,17 @@ BAD_PAYLOADS: list[tuple[str, type[WireMessage], Callable[[], bytes], str]] = [
         lambda: _mutated("Frame", lambda h: h.update(s="hiermap.Frame/2")),
         "hiermap.Frame/2",
     ),
-    ("wrong dtype", m.Frame, lambda: _mutated("Frame", _array("odom_delta", 1, "<f4")), "Frame.odom_delta"),
+    (
+        "wrong dtype",
+        m.Frame,
+        lambda: _mutated("Frame", _array("odom_delta", 1, "<f4")),
+        "Frame.odom_delta: dtype <f4 is not the required float64",
+    ),
     (
         "unknown dtype",
         m.Frame,
         lambda: _mutated("Frame", _array("odom_delta", 1, "<c16")),
-        "Frame.odom_delta: dtype",
+        "Frame.odom_delta: dtype '<c16' is not the required float64",
     ),
     (
         "wrong fixed shape",
@@ -531,3 +536,16 @@ def test_random_corruption_never_escapes_as_another_exception(name: str) -> None
             continue
         assert isinstance(out, cls)
         codec.decode(codec.encode(out), cls)  # whatever was accepted is itself a valid message
+
+
+def test_header_floats_round_trip_bit_exact() -> None:
+    """Scalars travel as JSON text: every double (tiny, huge, subnormal, negative zero) comes back exact."""
+    rng = np.random.default_rng(11)
+    raw = np.frombuffer(rng.bytes(8 * 3000), np.float64)
+    values = [v for v in raw.tolist() if np.isfinite(v)] + [5e-324, -0.0, 1.7976931348623157e308, 0.1, 1 / 3]
+    base = EXAMPLES["Frame"]
+    for v in values:
+        msg = m.Frame.model_construct(**{**base.__dict__, "angle_min_rad": v, "stamp_s": abs(v)})
+        back = codec.decode(codec.encode(msg), m.Frame)
+        assert struct.pack("<d", back.angle_min_rad) == struct.pack("<d", v)
+        assert struct.pack("<d", back.stamp_s) == struct.pack("<d", abs(v))

@@ -1,0 +1,115 @@
+"""`hiermap info REC` (what a recording holds) and `hiermap bench codec` (wire codec speed/size)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import typer
+
+
+def register(app: typer.Typer, bench: typer.Typer) -> None:
+    @app.command("info")
+    def info(
+        recording: Path = typer.Argument(..., help="MCAP recording (e.g. recordings/jungle.mcap)."),
+        as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON instead of tables."),
+    ) -> None:
+        """Show what a recording holds: channels with message counts and schemas, frames, beams,
+        duration, vehicles, whether ground truth and UAV images are present, and its metadata.
+
+        Example: hiermap info recordings/jungle.mcap --json | jq .frames
+        """
+        from schemas.recording import recording_info
+
+        summary = recording_info(recording)
+        if as_json:
+            typer.echo(json.dumps(summary, indent=2, sort_keys=True))
+            return
+        _print_info(summary)
+
+    @bench.command("codec")
+    def bench_codec(
+        beams: int = typer.Option(361, min=1, max=8192, help="Beams per frame."),
+        number: int = typer.Option(5000, min=10, help="Messages per timing run."),
+        repeat: int = typer.Option(5, min=1, help="Timing runs; the best is reported."),
+    ) -> None:
+        """Encode+decode time and size of one laser frame: hiermap-codec/1 vs pydantic JSON of the same
+        fields as lists (model_dump_json / model_validate_json). Prints a table with ratios.
+
+        Example: hiermap bench codec --beams 361
+        """
+        from rich.table import Table
+
+        from schemas.bench import run
+
+        rows = run(beams=beams, number=number, repeat=repeat)
+        ours, base = rows
+        table = Table(title=f"{beams}-beam frame, CPU time per message, best of {repeat} x {number}")
+        for col in ("format", "encode µs", "decode µs", "decodes/s", "round trip µs", "bytes", "bit-exact"):
+            table.add_column(col, justify="left" if col == "format" else "right")
+        for r in rows:
+            table.add_row(
+                r.name,
+                f"{r.encode_us:.1f}",
+                f"{r.decode_us:.1f}",
+                f"{r.decodes_per_s:,.0f}",
+                f"{r.roundtrip_us:.1f}",
+                f"{r.bytes:,}",
+                "yes" if r.exact else "no",
+            )
+        table.add_row(
+            "ratio JSON / codec",
+            f"{base.encode_us / ours.encode_us:.2f}x",
+            f"{base.decode_us / ours.decode_us:.2f}x",
+            "",
+            f"{base.roundtrip_us / ours.roundtrip_us:.2f}x",
+            f"{base.bytes / ours.bytes:.2f}x",
+            "",
+        )
+        _console().print(table)
+
+
+def _print_info(summary: dict) -> None:
+    from rich.table import Table
+
+    console = _console()
+    table = Table(title=summary["path"])
+    for col in ("topic", "schema", "encoding", "messages"):
+        table.add_column(col, justify="right" if col == "messages" else "left")
+    for topic, ch in summary["channels"].items():
+        table.add_row(topic, ch["schema"], ch["encoding"], f"{ch['count']:,}")
+    console.print(table)
+    beams = summary["beams"]
+    lines = [
+        ("frames", f"{summary['frames']:,}"),
+        ("beams", str(beams) if isinstance(beams, int) else ", ".join(map(str, beams)) or "-"),
+        ("vehicles", ", ".join(summary["vehicles"]) or "-"),
+        ("duration", f"{summary['duration_s']:.3f} s ({summary['start_s']:.3f} .. {summary['end_s']:.3f})"),
+        ("ground truth", "yes" if summary["has_ground_truth"] else "no"),
+        ("UAV images", str(summary["images"]) if summary["has_image"] else "no"),
+        ("messages", f"{summary['messages']:,}"),
+    ]
+    facts = Table(show_header=False, box=None)
+    facts.add_column(style="bold")
+    facts.add_column()
+    for k, v in lines:
+        facts.add_row(k, v)
+    console.print(facts)
+    for name, record in summary["metadata"].items():
+        meta = Table(title=f"metadata '{name}'", show_header=False)
+        meta.add_column(style="bold")
+        meta.add_column(overflow="fold")
+        for k, v in record.items():
+            meta.add_row(k, v if len(v) <= 300 else v[:297] + "...")
+        console.print(meta)
+
+
+def _console() -> Any:
+    """A rich console; 120 columns when not on a terminal, so piped tables are not squeezed."""
+    from rich.console import Console
+
+    console = Console()
+    if not console.is_terminal:
+        console.width = 120
+    return console
