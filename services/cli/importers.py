@@ -54,7 +54,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         seed: int = typer.Option(0, help="Seed of --synth-odometry noise."),
         skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip and count malformed lines."),
         limit: int | None = typer.Option(None, min=1, help="Import only the first N scans."),
-        max_range: float | None = typer.Option(None, min=0.0, help="Override the log's max range (m)."),
+        max_range: float | None = typer.Option(None, min=0.1, help="Override the log's max range (m)."),
         laser: str = typer.Option("front", help="'front' (FLASER/ROBOTLASER1) or 'rear'."),
     ) -> None:
         """Convert a CARMEN log into a recording of frames (scan + raw odometry + reference pose).
