@@ -1,0 +1,56 @@
+"""The service catalog: name → (settings class, stage class), and `run_service`, the body of
+`hiermap service <name>`: settings from env + CLI, keys, stage, runtime, signals, run.
+
+Pipeline stages (one process each, per vehicle): ingest → segmentation → eigenspace → bayes, plus
+lcai (submap configuration), recorder (MCAP journal + history queries) and uav (aerial image).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from typing import Any
+
+from hiermap.errors import ConfigError, InputError
+from services.settings import ServiceSettings, load_settings
+
+log = logging.getLogger(__name__)
+
+# name -> (module, stage class, settings class name or None for ServiceSettings)
+SERVICES: dict[str, tuple[str, str, str | None]] = {
+    "ingest": ("services.ingest", "IngestStage", "IngestSettings"),
+    "segmentation": ("services.segmentation", "SegmentationStage", None),
+    "eigenspace": ("services.eigenspace", "EigenspaceStage", None),
+    "bayes": ("services.bayes", "BayesStage", None),
+    "lcai": ("services.lcai", "LcaiStage", None),
+    "recorder": ("services.recorder", "RecorderStage", "RecorderSettings"),
+    "uav": ("services.uav", "UavStage", "UavSettings"),
+}
+PIPELINE = ("segmentation", "eigenspace", "bayes", "lcai", "recorder")  # started before the ingest
+
+
+def resolve(name: str) -> tuple[type[ServiceSettings], type]:
+    if name not in SERVICES:
+        raise ConfigError(f"service {name!r} is not one of {', '.join(SERVICES)}")
+    module_name, stage_name, settings_name = SERVICES[name]
+    module = importlib.import_module(module_name)
+    settings_cls = getattr(module, settings_name) if settings_name else ServiceSettings
+    return settings_cls, getattr(module, stage_name)
+
+
+def run_service(name: str, **overrides: Any) -> None:
+    """Run one service in this process until SIGINT/SIGTERM."""
+    from schemas.errors import MessageError
+    from schemas.keys import Keys
+    from services.stage import StageRuntime
+
+    settings_cls, stage_cls = resolve(name)
+    settings = load_settings(settings_cls, **overrides)
+    try:
+        keys = Keys(settings.prefix, settings.vehicle)
+    except MessageError as exc:
+        raise InputError(str(exc)) from None
+    stage = stage_cls(settings, keys)
+    runtime = StageRuntime(stage, settings, keys)
+    runtime.install_signal_handlers()
+    runtime.run()

@@ -1,0 +1,170 @@
+"""Commands of the distributed service: router, service, up, query, status, bench pipeline."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+CONNECT_HELP = "Router endpoint to connect to (client mode); env HIERMAP_CONNECT."
+
+
+def register(app: typer.Typer, bench: typer.Typer) -> None:
+    @app.command("router")
+    def router(
+        listen: str = typer.Option("tcp/127.0.0.1:7447", help="Endpoint to listen on."),
+        config: Path | None = typer.Option(
+            None, "--config", help="Zenoh JSON5 config (mode is forced to router)."
+        ),
+    ) -> None:
+        """Run the embedded Zenoh router (a Python process in mode "router"; no zenohd needed).
+
+        Example: hiermap router --listen tcp/127.0.0.1:7447
+        """
+        from services.router import run_router
+
+        run_router(listen, config)
+
+    @app.command("service")
+    def service(
+        name: str = typer.Argument(
+            ..., help="ingest | segmentation | eigenspace | bayes | lcai | recorder | uav"
+        ),
+        vehicle: str | None = typer.Option(None, help="Vehicle name (env HIERMAP_VEHICLE, default ugv1)."),
+        prefix: str | None = typer.Option(None, help="Key prefix (env HIERMAP_PREFIX, default hiermap)."),
+        connect: str | None = typer.Option(None, help=CONNECT_HELP),
+        zenoh_config: str | None = typer.Option(None, help="Zenoh JSON5 config file (else $ZENOH_CONFIG)."),
+        pipeline_config: str | None = typer.Option(None, help="PipelineConfig YAML/JSON for the stages."),
+        replay: str | None = typer.Option(None, help="[ingest] MCAP recording to replay."),
+        rate: str | None = typer.Option(None, help="[ingest] 'max' or a real-time factor."),
+        hz: float | None = typer.Option(None, help="[ingest] fixed frame rate instead of stamps."),
+        window: int | None = typer.Option(None, help="[ingest] frames in flight beyond the newest belief."),
+        limit: int | None = typer.Option(None, help="[ingest] replay only the first N frames."),
+        wait_for: str | None = typer.Option(None, help="[ingest] services to await (comma-separated)."),
+        output: str | None = typer.Option(None, "--output", "-o", help="[recorder] MCAP file to write."),
+        recording: str | None = typer.Option(None, help="[uav] MCAP with a GeoImage."),
+        image: str | None = typer.Option(None, help="[uav] PNG/JPEG image file."),
+        origin_x: float | None = typer.Option(None, help="[uav] world x of the top-left pixel (m)."),
+        origin_y: float | None = typer.Option(None, help="[uav] world y of the top-left pixel (m)."),
+        m_per_px: float | None = typer.Option(None, help="[uav] metres per pixel."),
+    ) -> None:
+        """Run one stage as its own process until SIGINT/SIGTERM.
+
+        Every service declares liveliness <prefix>/<vehicle>/alive/<name>, publishes diag counters on
+        <prefix>/<vehicle>/diag and catches up from history when (re)started.
+
+        Example: hiermap service ingest --replay recordings/aces.mcap --rate max --connect tcp/127.0.0.1:7447
+        """
+        from services.catalog import run_service
+
+        specific = {
+            "replay": replay,
+            "rate": rate,
+            "hz": hz,
+            "window": window,
+            "limit": limit,
+            "wait_for": wait_for,
+            "output": output,
+            "recording": recording,
+            "image": image,
+            "origin_x": origin_x,
+            "origin_y": origin_y,
+            "m_per_px": m_per_px,
+        }
+        run_service(
+            name,
+            vehicle=vehicle,
+            prefix=prefix,
+            connect=connect,
+            zenoh_config=zenoh_config,
+            pipeline_config=pipeline_config,
+            **specific,
+        )
+
+    @app.command("up")
+    def up(
+        replay: str | None = typer.Option(None, help="Recording to replay through the services."),
+        vehicles: str = typer.Option("ugv1", help="Comma-separated vehicles (one set of stages each)."),
+        rate: str = typer.Option("max", help="'max' (flow-controlled) or a real-time factor."),
+        hz: float | None = typer.Option(None, help="Fixed replay frame rate instead of stamps."),
+        record: str | None = typer.Option(None, help="Write what the recorder journaled to this MCAP."),
+        listen: str = typer.Option("auto", help="Router endpoint; 'auto' = a free loopback port."),
+        prefix: str = typer.Option("hiermap", help="Key prefix."),
+        pipeline_config: str | None = typer.Option(None, help="PipelineConfig YAML/JSON for the stages."),
+        limit: int | None = typer.Option(None, help="Replay only the first N frames."),
+        log_dir: str | None = typer.Option(None, help="Directory for the processes' logs (default: temp)."),
+        timeout: float = typer.Option(600.0, help="Deadline for the whole replay, seconds."),
+    ) -> None:
+        """Start the router and every service as separate processes, replay, summarise, stop.
+
+        Waits for each service's liveliness, replays the recording (flow-controlled at --rate max),
+        waits until the last frame's belief is out and journaled, prints a summary (frames, submaps,
+        nodes, loop closures, relocalized frames) and stops everything (SIGINT, then SIGKILL).
+
+        Example: hiermap up --replay recordings/aces.mcap --record out.mcap
+        """
+        from services.up import run_up
+
+        run_up(
+            replay=replay,
+            vehicles=vehicles,
+            rate=rate,
+            hz=hz,
+            record=record,
+            listen=listen,
+            prefix=prefix,
+            pipeline_config=pipeline_config,
+            limit=limit,
+            log_dir=log_dir,
+            timeout_s=timeout,
+        )
+
+    query = typer.Typer(help="Ask the running services (queryables).", no_args_is_help=True)
+    app.add_typer(query, name="query")
+
+    @query.command("node")
+    def query_node(
+        vehicle: str = typer.Option("ugv1", help="Vehicle to ask."),
+        prefix: str = typer.Option("hiermap", help="Key prefix."),
+        connect: str = typer.Option("tcp/127.0.0.1:7447", help=CONNECT_HELP),
+        timeout: float = typer.Option(5.0, help="Seconds to wait for the bayes service."),
+    ) -> None:
+        """Where is the vehicle now: node, submap, probability, seq, relocalized or new territory.
+
+        Example: hiermap query node --vehicle ugv1 --connect tcp/127.0.0.1:7447
+        """
+        from services.observe import query_node as run
+
+        r = run(vehicle=vehicle, prefix=prefix, connect=connect, timeout_s=timeout)
+        where = "relocalized (mapped place)" if r.relocalized else "new territory (T^0, building this node)"
+        typer.echo(f"{vehicle}: node {r.node_id} submap {r.submap_id} p={r.prob:.3f} seq {r.seq} — {where}")
+
+    @app.command("status")
+    def status(
+        prefix: str = typer.Option("hiermap", help="Key prefix."),
+        connect: str = typer.Option("tcp/127.0.0.1:7447", help=CONNECT_HELP),
+        timeout: float = typer.Option(2.0, help="Seconds to wait for replies."),
+    ) -> None:
+        """Liveliness of every service of every vehicle, with its latest diag counters.
+
+        Example: hiermap status --connect tcp/127.0.0.1:7447
+        """
+        from services.observe import print_status
+
+        print_status(prefix=prefix, connect=connect, timeout_s=timeout)
+
+    @bench.command("pipeline")
+    def bench_pipeline(
+        recording: str = typer.Argument("recordings/intel.mcap", help="Recording to push through."),
+        hz: float = typer.Option(75.0, help="Frame rate of the latency run."),
+        latency_frames: int = typer.Option(600, help="Frames of the latency run."),
+        limit: int | None = typer.Option(None, help="Frames of the throughput run (default: all)."),
+    ) -> None:
+        """Throughput (--rate max) and end-to-end latency (ingest publish → belief, at --hz) through
+        the processes, beside the offline runner on the same recording; prints a table with ratios.
+
+        Example: hiermap bench pipeline recordings/intel.mcap
+        """
+        from services.bench import run_bench
+
+        run_bench(recording, hz=hz, latency_frames=latency_frames, limit=limit)

@@ -1,0 +1,172 @@
+"""Ingest service: replays an MCAP recording onto `<p>/<v>/frame` with flow control.
+
+Pace: `--rate 1` is real time (frame stamps), `--rate 4` four times faster, `--rate max` as fast as
+the pipeline accepts, `--hz 75` a fixed frame rate. Flow control is a credit window: at most
+`--window` frames may be published beyond the newest belief the bayes stage has sent back, so every
+queue downstream stays bounded and nothing is dropped (back-pressure, not loss). End-to-end latency
+(frame publish → belief received, same clock) is measured here and reported in the diag stream.
+After the last frame is acknowledged the diag counter `done` becomes 1; the process keeps serving
+the frame history (catch-up of restarted stages) until it is stopped.
+
+A restarted ingest replays the recording from its start; downstream drops the seqs it already has.
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import threading
+import time
+from typing import Any
+
+import zenoh
+from pydantic import Field, field_validator
+
+from hiermap.errors import InputError
+from schemas import codec
+from schemas import messages as m
+from services.settings import ServiceSettings
+from services.stage import StageLogic, StageRuntime
+
+log = logging.getLogger(__name__)
+
+
+class IngestSettings(ServiceSettings):
+    replay: str | None = Field(None, description="MCAP recording to replay.")
+    rate: str = Field("max", description="'max' or a real-time factor (1 = real time).")
+    hz: float | None = Field(None, gt=0, description="Fixed frame rate instead of the recording's stamps.")
+    window: int = Field(256, ge=1, description="Frames in flight beyond the newest belief.")
+    limit: int | None = Field(None, ge=1, description="Replay only the first N frames.")
+    wait_for: str = Field("", description="Comma-separated services whose liveliness to await first.")
+
+    @field_validator("rate")
+    @classmethod
+    def _rate(cls, value: str) -> str:
+        if value != "max":
+            try:
+                if float(value) <= 0:
+                    raise ValueError
+            except ValueError:
+                raise ValueError(f"rate {value!r} must be 'max' or a positive number") from None
+        return value
+
+
+class IngestStage(StageLogic):
+    name = "ingest"
+
+    def __init__(self, settings: IngestSettings, keys: Any):
+        from schemas.recording import read_frames, recording_info
+
+        if not settings.replay:
+            raise InputError("ingest: nothing to replay; pass --replay RECORDING.mcap")
+        self.settings = settings
+        self.keys = keys
+        vehicles = recording_info(settings.replay).get("vehicles") or []
+        vehicle = settings.vehicle if settings.vehicle in vehicles or len(vehicles) != 1 else vehicles[0]
+        frames = list(read_frames(settings.replay, vehicle=vehicle if len(vehicles) > 1 else None))
+        if settings.limit:
+            frames = frames[: settings.limit]
+        if not frames:
+            raise InputError(f"ingest: {settings.replay} holds no frames")
+        self.frames = [m.Frame.from_core(f, vehicle=settings.vehicle) for f in frames]
+        self.seqs = [f.seq for f in self.frames]
+        self.acked = -1  # newest belief seq
+        self.cond = threading.Condition()
+        self.sent_at: dict[int, float] = {}
+        self.latency_ms: list[float] = []
+        self.published = 0
+        self.done = False
+
+    def outputs(self) -> dict[str, str]:
+        return {"frame": self.keys.frame}
+
+    # flow control: newest belief seen (a lean callback, no queue)
+    def _on_belief(self, sample: zenoh.Sample) -> None:
+        try:
+            seq = codec.decode(sample.payload.to_bytes(), m.Belief).seq
+        except Exception:
+            return  # not ours to judge: the bayes stage validates; a bad ack only delays us
+        now = time.monotonic()
+        with self.cond:
+            t = self.sent_at.pop(seq, None)
+            if t is not None:
+                self.latency_ms.append((now - t) * 1e3)
+            if seq > self.acked:
+                self.acked = seq
+                self.cond.notify_all()
+
+    def setup(self, runtime: StageRuntime) -> None:
+        assert runtime.session is not None
+        self.runtime = runtime
+        self._sub = runtime.session.declare_subscriber(self.keys.belief, self._on_belief)
+        for reply in runtime.session.get(self.keys.belief, timeout=5.0):  # where is the pipeline now?
+            if reply.ok is not None:
+                self._on_belief(reply.ok)
+        self._thread = threading.Thread(target=self._publish_all, name="ingest-publish", daemon=True)
+        self._thread.start()
+
+    def _await_services(self) -> None:
+        wanted = [s for s in self.settings.wait_for.split(",") if s]
+        assert self.runtime.session is not None
+        while wanted and not self.runtime.stop.is_set():
+            alive = set()
+            for reply in self.runtime.session.liveliness().get(self.keys.alive_all, timeout=2.0):
+                if reply.ok is not None:
+                    alive.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+            wanted = [s for s in wanted if s not in alive]
+            if wanted:
+                self.runtime.stop.wait(0.1)
+
+    def _acked_index(self) -> int:
+        return bisect.bisect_right(self.seqs, self.acked) - 1
+
+    def _publish_all(self) -> None:
+        try:
+            self._await_services()
+            out = self.runtime.outputs["frame"]
+            s = self.settings
+            rate = None if s.rate == "max" else float(s.rate)
+            t0, stamp0 = time.monotonic(), self.frames[0].stamp_s
+            for i, frame in enumerate(self.frames):
+                with self.cond:
+                    while i - self._acked_index() > s.window and not self.runtime.stop.is_set():
+                        self.cond.wait(0.5)
+                if self.runtime.stop.is_set():
+                    return
+                if s.hz is not None or rate is not None:
+                    due = t0 + (i / s.hz if s.hz is not None else (frame.stamp_s - stamp0) / rate)
+                    delay = due - time.monotonic()
+                    if delay > 0 and self.runtime.stop.wait(delay):
+                        return
+                payload = codec.encode(frame)
+                with self.cond:
+                    if frame.seq > self.acked:
+                        self.sent_at[frame.seq] = time.monotonic()
+                out.put(frame.seq, payload, codec.encoding_string(m.Frame))
+                self.published += 1
+            with self.cond:
+                while self.acked < self.seqs[-1] and not self.runtime.stop.is_set():
+                    self.cond.wait(0.5)
+            self.done = not self.runtime.stop.is_set()
+            log.info("%s/ingest: replay done (%d frames)", s.vehicle, len(self.frames))
+        except Exception:
+            log.exception("ingest publisher failed")
+            self.runtime.stop.set()
+
+    def idle(self, runtime: StageRuntime) -> None:
+        d = runtime.diag
+        with self.cond:
+            d.extra.update(
+                frames=len(self.frames),
+                published_frames=self.published,
+                acked=self.acked,
+                last_frame_seq=self.seqs[-1],
+                done=int(self.done),
+            )
+            d.latency_ms.extend(self.latency_ms)
+            self.latency_ms.clear()
+        d.last_seq = self.acked
+        d.processed = self.published
+        if self.done and not getattr(self, "_done_reported", False):
+            self._done_reported = True
+            runtime.publish_diag()

@@ -1,0 +1,107 @@
+"""Operator views of a running system: `hiermap query node` and `hiermap status`.
+
+Both are plain Zenoh clients: `query node` asks the bayes service's `<p>/<v>/query/node`
+queryable; `status` lists liveliness tokens `<p>/*/alive/*` and the latest `Diagnostics` of each
+service (every service answers a `get` on its vehicle's diag key).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import zenoh
+
+from hiermap.errors import InputError
+from schemas import codec
+from schemas import messages as m
+from services.session import open_session, zenoh_config
+
+
+class NotAvailable(InputError):
+    """The asked service is not running or has nothing to say yet."""
+
+
+def query_node(vehicle: str, prefix: str, connect: str, timeout_s: float = 5.0) -> Any:
+    from schemas.keys import Keys
+
+    keys = Keys(prefix, vehicle)
+    with open_session(zenoh_config(connect=connect)) as session:
+        errors = []
+        for reply in session.get(keys.query_node, timeout=timeout_s):
+            if reply.ok is not None:
+                return codec.decode(reply.ok.payload.to_bytes(), m.NodeQueryReply)
+            errors.append(reply.err.payload.to_string())
+    why = errors[0] if errors else f"no bayes service answered on {keys.query_node} within {timeout_s} s"
+    raise NotAvailable(
+        f"query node: {why} (is `hiermap up` or `hiermap service bayes --vehicle {vehicle}` running?)"
+    )
+
+
+def collect_status(session: zenoh.Session, prefix: str, timeout_s: float = 2.0) -> dict[str, dict[str, Any]]:
+    """{"<vehicle>/<service>": {"alive": bool, "diag": Diagnostics | None}}."""
+    out: dict[str, dict[str, Any]] = {}
+    for reply in session.liveliness().get(f"{prefix}/*/alive/*", timeout=timeout_s):
+        if reply.ok is not None:
+            parts = str(reply.ok.key_expr).split("/")
+            out.setdefault(f"{parts[-3]}/{parts[-1]}", {"alive": True, "diag": None})
+    for reply in session.get(
+        f"{prefix}/*/diag",
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+        timeout=timeout_s,
+    ):
+        if reply.ok is None:
+            continue
+        try:
+            d = codec.decode(reply.ok.payload.to_bytes(), m.Diagnostics)
+        except InputError:
+            continue
+        entry = out.setdefault(f"{d.vehicle}/{d.service}", {"alive": False, "diag": None})
+        entry["diag"] = d
+    return out
+
+
+def print_status(prefix: str, connect: str, timeout_s: float = 2.0) -> None:
+    from rich.console import Console
+
+    with open_session(zenoh_config(connect=connect)) as session:
+        status = collect_status(session, prefix, timeout_s)
+    Console().print(status_table(status))
+    if not status:
+        raise NotAvailable(f"no hiermap service answered under {prefix!r} via {connect}")
+
+
+def status_table(status: dict[str, dict[str, Any]]) -> Any:
+    from rich.table import Table
+
+    table = Table(title="hiermap services")
+    for col in (
+        "vehicle/service",
+        "alive",
+        "processed",
+        "last seq",
+        "rejected",
+        "latency p50/p99 ms",
+        "counters",
+    ):
+        table.add_column(col)
+    for name in sorted(status):
+        entry = status[name]
+        d = entry["diag"]
+        if d is None:
+            table.add_row(name, "yes" if entry["alive"] else "no", "", "", "", "", "")
+            continue
+        c = dict(d.counters)
+        rejected = ", ".join(f"{k}={v}" for k, v in d.rejected.items()) or "0"
+        shown = ("received", "duplicates", "skipped", "pending", "repairs", "done", "submaps", "relocalized")
+        extra = " ".join(f"{k}={c[k]}" for k in shown if k in c)
+        table.add_row(
+            name,
+            "yes" if entry["alive"] else "no",
+            str(c.get("processed", "")),
+            str(c.get("last_seq", "")),
+            rejected,
+            f"{d.latency_p50_ms:.2f}/{d.latency_p99_ms:.2f}",
+            extra,
+        )
+    return table

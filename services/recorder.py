@@ -1,0 +1,181 @@
+"""Recorder service: journals every data key of a vehicle (and the UAV images) to MCAP and answers
+history range queries.
+
+Subscribes `<p>/<v>/**` and `<p>/uav/*/image` (not diag, queries or liveliness). Each message is
+validated (schema from its key, codec checks), de-duplicated by (key, seq, bytes) — restarted
+stages republish from seq 0 — and appended to the MCAP file through `schemas.recording.
+RecordingWriter`: the same channels, schemas and codec bytes as the offline runner's output. A
+message's log time is the stamp of the frame with its seq (it waits in memory until that frame is
+known). The file is finished (summary, index) on SIGINT/SIGTERM.
+
+Queryable `<p>/<v>/query/history?key=<key or suffix>&from=<seq>&to=<seq>&last=<n>` replies with the
+journaled messages in seq order. After a crash the recorder starts over: it re-fetches every key's
+history from the producers' own journals (see services/stage.py) and rewrites the file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import threading
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from pydantic import Field
+
+from hiermap.errors import InputError
+from schemas.keys import message_class_for_key
+from schemas.messages import Frame, GeoImage
+from services.settings import ServiceSettings
+from services.stage import StageLogic, StageRuntime, parse_range, query_params
+from services.wire import WrongSchema, decode
+
+log = logging.getLogger(__name__)
+SKIP_SUFFIXES = ("diag", "query/node", "query/map", "query/history")
+
+
+class RecorderSettings(ServiceSettings):
+    output: str | None = Field(None, description="MCAP file to write (none: keep in memory, serve queries).")
+
+
+class RecorderStage(StageLogic):
+    name = "recorder"
+
+    def __init__(self, settings: RecorderSettings, keys: Any):
+        self.settings = settings
+        self.keys = keys
+        self.prefix = settings.prefix
+        self.lock = threading.Lock()
+        self.store: dict[str, dict[int, list[tuple[bytes, str, Any]]]] = {}
+        self.seen: set[tuple[str, int, bytes]] = set()
+        self.stamps: dict[int, float] = {}
+        self.unstamped: list[tuple[str, Any]] = []
+        self.writer: Any = None
+        self.counts: dict[str, int] = {}
+
+    # ---- intake (callback threads: lean, one lock) ----------------------------------------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        self.ingest(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
+
+    def ingest(self, key: str, payload: bytes, encoding: str) -> None:
+        rt = self.runtime
+        suffix = key[len(self.keys.base) + 1 :] if key.startswith(self.keys.base + "/") else key
+        if suffix in SKIP_SUFFIXES or suffix.startswith("alive/"):
+            return
+        digest = hashlib.blake2b(payload, digest_size=16).digest()
+        try:
+            cls = message_class_for_key(key, self.prefix)
+            msg = decode(payload, encoding, cls)
+        except (WrongSchema, InputError) as exc:
+            with self.lock:
+                rt.diag.reject("schema" if isinstance(exc, WrongSchema) else "decode", str(exc), key)
+            return
+        with self.lock:
+            rt.diag.received += 1
+            ident = (key, int(msg.seq), digest)
+            if ident in self.seen:
+                rt.diag.extra["duplicates"] = rt.diag.extra.get("duplicates", 0) + 1
+                return
+            self.seen.add(ident)
+            self.store.setdefault(key, {}).setdefault(int(msg.seq), []).append((payload, encoding, msg))
+            self.counts[suffix] = self.counts.get(suffix, 0) + 1
+            rt.diag.processed += 1
+            if isinstance(msg, Frame):
+                self.stamps[int(msg.seq)] = float(msg.stamp_s)
+                rt.diag.last_seq = max(rt.diag.last_seq, int(msg.seq))
+            self.unstamped.append((key, msg))
+            self._flush(final=False)
+
+    def _flush(self, final: bool) -> None:
+        if self.writer is None:
+            self.unstamped.clear()
+            return
+        keep = []
+        for key, msg in self.unstamped:
+            stamp = (
+                getattr(msg, "stamp_s", None)
+                if isinstance(msg, (Frame, GeoImage))
+                else self.stamps.get(msg.seq)
+            )
+            if stamp is None and not final:
+                keep.append((key, msg))
+                continue
+            if isinstance(msg, Frame):
+                self.writer.write_frame(msg.to_core(), vehicle=msg.vehicle)
+            else:
+                self.writer.write_message(key, msg, float(stamp or 0.0))
+        self.unstamped = keep
+
+    # ---- lifecycle --------------------------------------------------------------------------------
+    def setup(self, runtime: StageRuntime) -> None:
+        from schemas.recording import RecordingWriter
+
+        assert runtime.session is not None
+        self.runtime = runtime
+        if self.settings.output:
+            Path(self.settings.output).parent.mkdir(parents=True, exist_ok=True)
+            self.writer = RecordingWriter(
+                self.settings.output,
+                vehicle=self.settings.vehicle,
+                prefix=self.prefix,
+                metadata={"source": "hiermap recorder"},
+            )
+        s = runtime.session
+        self._subs = [
+            s.declare_subscriber(f"{self.keys.base}/**", self._on_sample),
+            s.declare_subscriber(self.keys.all_uav_images, self._on_sample),
+        ]
+        self._q = s.declare_queryable(self.keys.query_history, self._on_history, complete=True)
+        # catch up: every producer journal, from the start (duplicates of live samples are dropped)
+        for sel in (f"{self.keys.base}/**?from=0", f"{self.keys.all_uav_images}?from=0"):
+            for reply in s.get(
+                sel,
+                target=zenoh.QueryTarget.ALL,
+                consolidation=zenoh.ConsolidationMode.NONE,
+                timeout=self.settings.catchup_timeout_s,
+            ):
+                if reply.ok is not None:
+                    self.ingest(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), str(reply.ok.encoding))
+
+    def idle(self, runtime: StageRuntime) -> None:
+        with self.lock:
+            runtime.diag.extra.update({f"n_{k.replace('/', '_')}": v for k, v in self.counts.items()})
+
+    def close(self) -> None:
+        with self.lock:
+            if self.writer is not None:
+                self._flush(final=True)
+                self.writer.close()
+                log.info("recorder wrote %s", self.settings.output)
+                self.writer = None
+
+    def _resolve(self, key: str) -> str:
+        if key.startswith(self.prefix + "/"):
+            return key
+        return f"{self.keys.base}/{key}"
+
+    def _on_history(self, query: zenoh.Query) -> None:
+        params = query_params(query)
+        raw = params.get("key")
+        if not raw:
+            query.reply_err(
+                "query/history needs ?key=<key or suffix, e.g. belief>;from=<seq>;to=<seq>;last=<n>"
+            )
+            return
+        try:
+            first, last_seq, newest = parse_range(params)
+        except InputError as exc:
+            query.reply_err(str(exc))
+            return
+        key = self._resolve(raw)
+        with self.lock:
+            by_seq = self.store.get(key, {})
+            seqs = sorted(
+                s for s in by_seq if (first is None or s >= first) and (last_seq is None or s <= last_seq)
+            )
+            if newest is not None:
+                seqs = seqs[-newest:] if newest > 0 else []
+            items = [(p, e) for s in seqs for p, e, _ in by_seq[s]]
+        for payload, encoding in items:
+            query.reply(self.keys.query_history, payload, encoding=encoding, attachment=key.encode())

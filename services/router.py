@@ -1,0 +1,39 @@
+"""The embedded Zenoh router: a plain Python process in mode "router" (no zenohd binary needed).
+
+Listens on loopback by default with multicast scouting off; every service connects to it in client
+mode. It holds no state of its own: pub/sub, queries and liveliness are routed through it. The
+process runs until SIGINT/SIGTERM and then closes its session (so it exits promptly).
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from pathlib import Path
+
+from services.session import DEFAULT_ENDPOINT, open_session, zenoh_config
+
+log = logging.getLogger(__name__)
+
+
+def run_router(
+    listen: str = DEFAULT_ENDPOINT,
+    config_file: str | Path | None = None,
+    ready: threading.Event | None = None,
+    stop: threading.Event | None = None,
+) -> None:
+    """Serve as the router on `listen` until `stop` is set or the process gets SIGINT/SIGTERM."""
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, lambda *_: stop.set())
+    conf = zenoh_config(mode="router", listen=listen, config_file=config_file)
+    with open_session(conf) as session:
+        log.info("router %s listening on %s", session.zid(), listen)
+        print(f"hiermap router listening on {listen}", flush=True)
+        if ready is not None:
+            ready.set()
+        while not stop.wait(0.5):
+            pass
+    log.info("router stopped")

@@ -1,0 +1,450 @@
+"""The generic stage process: subscribe → validate → join on seq → call the stage → publish.
+
+One `StageRuntime` per OS process. It owns the zenoh session, a liveliness token
+`<prefix>/<v>/alive/<service>`, a diag stream, the bounded inbox that every subscriber callback feeds
+(callbacks only enqueue bytes; decoding and the stage call happen on the one main loop, so stage state
+needs no lock and the order of work is the seq order), and one `Output` per published key.
+
+Recovery: every `Output` journals what it published and serves it back on its own key (queryable,
+`?from=&to=` or `?last=N`). A (re)started stage first subscribes, then asks each upstream output for
+its history from the start, feeds it through the same path as live samples (duplicates are dropped by
+seq in `SeqJoiner`) and only then declares its liveliness token. Its outputs are recomputed from seq 0
+and republished; downstream drops what it already has. Late joiners get the latest value the same way.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import re
+import signal
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import zenoh
+
+from hiermap.errors import HiermapError, InputError
+from services import wire
+from services.join import SeqJoiner
+from services.session import open_session, zenoh_config
+from services.settings import ServiceSettings
+
+log = logging.getLogger(__name__)
+
+BLOCK = zenoh.CongestionControl.BLOCK
+RELIABLE = zenoh.Reliability.RELIABLE
+Item = tuple[str, bytes, str, "int | None", float]  # stream, payload, encoding, prev seq, receive time
+
+
+def _prev_of(sample: zenoh.Sample) -> int | None:
+    """The chain link of a sample (its attachment); None when absent or not an integer."""
+    att = sample.attachment
+    if att is None:
+        return None
+    try:
+        return int(att.to_bytes())
+    except ValueError:
+        return None
+
+
+@dataclass(frozen=True)
+class Input:
+    """One subscribed key. `joined` inputs are joined on seq; others go to `on_side` as they arrive."""
+
+    key: str
+    message: type
+    joined: bool = True
+    catch_up: bool = True
+
+
+def query_params(query: zenoh.Query) -> dict[str, str]:
+    """Selector parameters as a dict. Zenoh separates them with ';' (`?key=belief;from=3`); '&' is
+    accepted as well, so the URL-like `?key=belief&from=3` means the same."""
+    out: dict[str, str] = {}
+    for item in re.split(r"[;&]", str(query.parameters)):
+        if item:
+            name, _, value = item.partition("=")
+            out[name.strip()] = value.strip()
+    return out
+
+
+def parse_range(params: dict[str, str]) -> tuple[int | None, int | None, int | None]:
+    """`from`, `to` (inclusive seqs) and `last` (N newest seqs) of a history selector."""
+
+    def get_int(name: str) -> int | None:
+        raw = params.get(name)
+        if raw in (None, ""):
+            return None
+        try:
+            return int(raw)
+        except ValueError:
+            raise InputError(f"query parameter {name}={raw!r} is not an integer seq") from None
+
+    return get_int("from"), get_int("to"), get_int("last")
+
+
+class Output:
+    """A reliable BLOCK publisher that journals what it sends and answers history/latest queries."""
+
+    def __init__(self, session: zenoh.Session, key: str, history_max: int):
+        self.key = key
+        self.history_max = history_max
+        self._journal: dict[int, list[tuple[bytes, str, bytes]]] = {}
+        self._lock = threading.Lock()
+        self._prev = -1
+        self._pub = session.declare_publisher(key, congestion_control=BLOCK, reliability=RELIABLE)
+        self._queryable = session.declare_queryable(key, self._on_query, complete=True)
+        self.published = 0
+
+    def put(self, seq: int, payload: bytes, encoding: str) -> None:
+        """Publish one message of `seq`; its attachment is the previous seq sent on this key (the chain)."""
+        with self._lock:
+            if seq not in self._journal and self._journal and seq < next(reversed(self._journal)):
+                raise InputError(f"{self.key}: seq {seq} published after {next(reversed(self._journal))}")
+            if seq not in self._journal and self._journal:
+                self._prev = next(reversed(self._journal))
+            attachment = str(self._prev).encode()
+            self._journal.setdefault(seq, []).append((payload, encoding, attachment))
+            while len(self._journal) > self.history_max:
+                del self._journal[next(iter(self._journal))]
+        self._pub.put(payload, encoding=encoding, attachment=attachment)
+        self.published += 1
+
+    def select(
+        self, first: int | None, last_seq: int | None, newest: int | None
+    ) -> list[tuple[bytes, str, bytes]]:
+        with self._lock:
+            seqs = [
+                s
+                for s in self._journal
+                if (first is None or s >= first) and (last_seq is None or s <= last_seq)
+            ]
+            if newest is not None:
+                seqs = seqs[-newest:] if newest > 0 else []
+            return [item for s in seqs for item in self._journal[s]]
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        try:
+            first, last_seq, newest = parse_range(query_params(query))
+        except InputError as exc:
+            query.reply_err(str(exc))
+            return
+        if first is None and last_seq is None and newest is None:
+            newest = 1  # a plain get is a latest-value query
+        for payload, encoding, attachment in self.select(first, last_seq, newest):
+            query.reply(self.key, payload, encoding=encoding, attachment=attachment)
+
+
+class Diag:
+    """Counters of one service: processed, published, rejected by reason, latency (ms)."""
+
+    def __init__(self, service: str, vehicle: str):
+        self.service = service
+        self.vehicle = vehicle
+        self.received = 0
+        self.processed = 0
+        self.duplicates = 0
+        self.rejected: Counter[str] = Counter()
+        self.latency_ms: deque[float] = deque(maxlen=2000)
+        self.last_seq = -1
+        self.started = time.time()
+        self.extra: dict[str, Any] = {}
+
+    def reject(self, reason: str, detail: str, stream: str) -> None:
+        self.rejected[reason] += 1
+        log.warning("%s/%s rejected %s input (%s): %s", self.vehicle, self.service, stream, reason, detail)
+
+
+class StageLogic:
+    """What one stage does; the runtime does everything else. Subclasses override the hooks."""
+
+    name: ClassVar[str] = ""
+
+    def inputs(self) -> dict[str, Input]:
+        return {}
+
+    def outputs(self) -> dict[str, str]:
+        """stream name → key; `process` returns `(stream, message)` pairs."""
+        return {}
+
+    def required(self) -> tuple[str, ...]:
+        """Joined streams that have a part at every seq (default: every joined input)."""
+        return tuple(name for name, spec in self.inputs().items() if spec.joined)
+
+    def ready(self, seq: int, parts: dict[str, Any]) -> bool:
+        """Extra release rule beyond "every required part is there" (e.g. an optional part)."""
+        return True
+
+    def validate(self, stream: str, msg: Any) -> None:
+        """Raise InputError for a decodable message that this stage must not accept."""
+
+    def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
+        return []
+
+    def on_side(self, stream: str, msg: Any) -> list[tuple[str, Any]]:
+        return []
+
+    def setup(self, runtime: StageRuntime) -> None:
+        """Declare extra queryables etc. (called once the session is open, before catch-up)."""
+
+    def idle(self, runtime: StageRuntime) -> None:
+        """Called from the main loop between batches (update diag counters, housekeeping)."""
+
+    def close(self) -> None:
+        """Called once on shutdown, after the loop ended (finish files)."""
+
+
+class StageRuntime:
+    """Runs one `StageLogic` in this process until SIGINT/SIGTERM (or `stop` is set)."""
+
+    def __init__(self, logic: StageLogic, settings: ServiceSettings, keys: Any):
+        self.logic = logic
+        self.settings = settings
+        self.keys = keys
+        self.diag = Diag(logic.name, settings.vehicle)
+        self.stop = threading.Event()
+        self.inbox: queue.Queue[Item] = queue.Queue(maxsize=settings.queue_size)
+        self.outputs: dict[str, Output] = {}
+        self.session: zenoh.Session | None = None
+        self._inputs = logic.inputs()
+        self.joiner = SeqJoiner(logic.required(), ready=logic.ready)
+        self._recv_time: dict[int, float] = {}
+        self._last_diag = 0.0
+        self._last_progress = time.monotonic()
+        self._last_repair = 0.0
+
+    # ---- lifecycle -------------------------------------------------------------------------
+    def install_signal_handlers(self) -> None:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, lambda *_: self.stop.set())
+
+    def run(self) -> None:
+        s = self.settings
+        conf = zenoh_config(connect=s.connect, config_file=s.zenoh_config)
+        with open_session(conf) as session:
+            self.session = session
+            self._diag_pub = session.declare_publisher(
+                self.keys.diag, congestion_control=zenoh.CongestionControl.DROP
+            )
+            self._diag_q = session.declare_queryable(self.keys.diag, self._on_diag_query)
+            for stream, key in self.logic.outputs().items():
+                self.outputs[stream] = Output(session, key, s.history_max)
+            subs = [
+                session.declare_subscriber(spec.key, self._callback(stream))
+                for stream, spec in self._inputs.items()
+            ]
+            self.logic.setup(self)
+            self._catch_up()
+            token = session.liveliness().declare_token(self.keys.alive(self.logic.name))
+            log.info(
+                "%s/%s up (catch-up done, last seq %s)", s.vehicle, self.logic.name, self.joiner.last_seq
+            )
+            try:
+                self._loop()
+            finally:
+                self.logic.idle(self)
+                self.publish_diag()
+                self.logic.close()
+                token.undeclare()
+                for sub in subs:
+                    sub.undeclare()
+        log.info("%s/%s stopped", s.vehicle, self.logic.name)
+
+    def _callback(self, stream: str):
+        inbox, stop = self.inbox, self.stop
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            item = (
+                stream,
+                sample.payload.to_bytes(),
+                str(sample.encoding),
+                _prev_of(sample),
+                time.monotonic(),
+            )
+            while not stop.is_set():
+                try:
+                    inbox.put(item, timeout=0.5)  # full inbox: block zenoh (back-pressure), never drop
+                    return
+                except queue.Full:
+                    continue
+
+        return on_sample
+
+    def fetch(self, key: str, first: int = 0) -> list[tuple[bytes, str, int | None]]:
+        """History of `key` from seq `first` on, as served by its producer's `Output`."""
+        assert self.session is not None
+        out = []
+        replies = self.session.get(
+            f"{key}?from={first}",
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            timeout=self.settings.catchup_timeout_s,
+        )
+        for reply in replies:
+            if reply.ok is not None:
+                out.append((reply.ok.payload.to_bytes(), str(reply.ok.encoding), _prev_of(reply.ok)))
+        return out
+
+    def _catch_up(self, first: int = 0, streams: tuple[str, ...] | None = None) -> None:
+        """Fetch upstream outputs' history and feed it like live samples (duplicates are dropped)."""
+        for stream, spec in self._inputs.items():
+            if not spec.catch_up or (streams is not None and stream not in streams):
+                continue
+            items = self.fetch(spec.key, first)
+            if items:
+                log.info(
+                    "%s/%s catch-up: %d samples of %s from seq %d",
+                    self.settings.vehicle,
+                    self.logic.name,
+                    len(items),
+                    spec.key,
+                    first,
+                )
+            now = time.monotonic()
+            for payload, encoding, prev in items:
+                self._accept((stream, payload, encoding, prev, now))
+        self._drain_ready()
+
+    def _maybe_repair(self) -> None:
+        """A chain that stays broken (a sample lost before subscriptions matched, a router restart)
+        is re-fetched from the producers' history: at most once a second."""
+        now = time.monotonic()
+        if now - self._last_progress < 1.0 or now - self._last_repair < 1.0:
+            return
+        first = self.joiner.gap()
+        if first is None:
+            return
+        self._last_repair = now
+        self.diag.extra["repairs"] = self.diag.extra.get("repairs", 0) + 1
+        log.warning(
+            "%s/%s: chain broken before seq %s, re-fetching history",
+            self.settings.vehicle,
+            self.logic.name,
+            first,
+        )
+        self._catch_up(first, self.joiner.required)
+
+    # ---- main loop ---------------------------------------------------------------------------
+    def _loop(self) -> None:
+        while not self.stop.is_set():
+            try:
+                item = self.inbox.get(timeout=0.05)
+            except queue.Empty:
+                self.logic.idle(self)
+                self._maybe_repair()
+                self._maybe_diag()
+                continue
+            self._accept(item)
+            for _ in range(512):  # drain what is there before joining: fewer min() scans
+                try:
+                    self._accept(self.inbox.get_nowait())
+                except queue.Empty:
+                    break
+            self._drain_ready()
+            self.logic.idle(self)
+            self._maybe_diag()
+
+    def _accept(self, item: Item) -> None:
+        stream, payload, encoding, prev, t_recv = item
+        spec = self._inputs[stream]
+        self.diag.received += 1
+        try:
+            msg = wire.decode(payload, encoding, spec.message)
+            self.logic.validate(stream, msg)
+        except wire.WrongSchema as exc:
+            self.diag.reject("schema", str(exc), stream)
+            return
+        except InputError as exc:
+            self.diag.reject("invalid" if isinstance(exc, wire.Invalid) else "decode", str(exc), stream)
+            return
+        if not spec.joined:
+            self._publish_all(self._call(self.logic.on_side, stream, msg))
+            return
+        seq = int(msg.seq)
+        if self.joiner.add(stream, seq, msg, prev):
+            self._recv_time.setdefault(seq, t_recv)
+
+    def _drain_ready(self) -> None:
+        for seq, parts in self.joiner.pop_ready():
+            outs = self._call(self.logic.process, seq, parts)
+            self._publish_all(outs)
+            self.diag.processed += 1
+            self.diag.last_seq = seq
+            self._last_progress = time.monotonic()
+            t0 = self._recv_time.pop(seq, None)
+            if t0 is not None:
+                self.diag.latency_ms.append((time.monotonic() - t0) * 1e3)
+
+    def _call(self, fn: Any, *args: Any) -> list[tuple[str, Any]]:
+        try:
+            return fn(*args)
+        except HiermapError as exc:
+            self.diag.reject("stage", f"{type(exc).__name__}: {exc}", str(args[0]))
+            return []
+
+    def _publish_all(self, outs: list[tuple[str, Any]]) -> None:
+        for stream, msg in outs:
+            payload, encoding = wire.encode(msg)
+            self.outputs[stream].put(int(getattr(msg, "seq", 0)), payload, encoding)
+
+    # ---- diagnostics ---------------------------------------------------------------------------
+    def _maybe_diag(self) -> None:
+        now = time.monotonic()
+        if now - self._last_diag >= self.settings.diag_period_s:
+            self.publish_diag()
+
+    def diag_message(self) -> Any:
+        from schemas.messages import Diagnostics
+
+        d = self.diag
+        counters = {
+            "received": d.received,
+            "processed": d.processed,
+            "duplicates": self.joiner.duplicates,
+            "skipped": self.joiner.skipped,
+            "last_seq": d.last_seq,
+        }
+        waiting = self.joiner.waiting_for()
+        counters["waiting_seq"] = waiting[0] if waiting else -1
+        counters["pending"] = len(self.joiner.pending)
+        for stream, out in self.outputs.items():
+            counters[f"published_{stream}"] = out.published
+        for k, v in d.extra.items():
+            if isinstance(v, dict):
+                counters.update({f"{k}_{kk}": int(vv) for kk, vv in v.items()})
+            else:
+                counters[k] = int(v)
+        counters = {k: v for k, v in counters.items() if v >= 0}  # -1 = "none yet": omitted
+        lat = sorted(d.latency_ms)
+
+        def pct(q: float) -> float:
+            return float(lat[min(len(lat) - 1, int(q * len(lat)))]) if lat else 0.0
+
+        return Diagnostics(
+            vehicle=d.vehicle,
+            service=d.service,
+            seq=max(d.last_seq, 0),
+            stamp_s=time.time(),
+            counters=counters,
+            rejected=dict(d.rejected),
+            latency_count=len(lat),
+            latency_mean_ms=float(sum(lat) / len(lat)) if lat else 0.0,
+            latency_p50_ms=pct(0.5),
+            latency_p99_ms=pct(0.99),
+            latency_max_ms=float(lat[-1]) if lat else 0.0,
+        )
+
+    def publish_diag(self) -> None:
+        self._last_diag = time.monotonic()
+        try:
+            payload, encoding = wire.encode(self.diag_message())
+            self._diag_pub.put(payload, encoding=encoding)
+        except Exception as exc:  # diag must never take the service down
+            log.warning("diag publish failed: %s", exc)
+
+    def _on_diag_query(self, query: zenoh.Query) -> None:
+        payload, encoding = wire.encode(self.diag_message())
+        query.reply(self.keys.diag, payload, encoding=encoding)

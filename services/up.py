@@ -1,0 +1,210 @@
+"""`hiermap up --replay REC`: the README's main job, end to end through separate processes.
+
+Starts the router and, per vehicle, segmentation, eigenspace, bayes, lcai and recorder (plus the
+uav service when the recording holds an aerial image), waits for their liveliness, starts the
+ingest, follows the beliefs with a progress bar until the ingest reports the last frame
+acknowledged and the recorder holds the last belief, prints the summary, stops everything.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from hiermap.errors import InputError
+from services.catalog import PIPELINE
+from services.launcher import System, start_system
+from services.observe import collect_status, status_table
+
+
+def record_path(record: str, vehicle: str, vehicles: list[str]) -> str:
+    if len(vehicles) == 1 or vehicle == vehicles[0]:
+        return record
+    p = Path(record)
+    return str(p.with_name(f"{p.stem}-{vehicle}{p.suffix}"))
+
+
+def run_up(
+    replay: str | None,
+    vehicles: str,
+    rate: str = "max",
+    hz: float | None = None,
+    record: str | None = None,
+    listen: str = "auto",
+    prefix: str = "hiermap",
+    pipeline_config: str | None = None,
+    limit: int | None = None,
+    log_dir: str | None = None,
+    timeout_s: float = 600.0,
+    window: int | None = None,
+) -> dict[str, dict[str, Any]]:
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    vs = [v.strip() for v in vehicles.split(",") if v.strip()]
+    if not vs:
+        raise InputError(f"--vehicles {vehicles!r}: give at least one name, e.g. ugv1,ugv2")
+    has_image = False
+    if replay:
+        from schemas.recording import recording_info
+
+        if not Path(replay).is_file():
+            raise InputError(f"--replay {replay!r} does not exist (bundled ones: recordings/*.mcap)")
+        has_image = bool(recording_info(replay).get("has_image"))
+    if pipeline_config and not Path(pipeline_config).is_file():
+        raise InputError(f"--pipeline-config {pipeline_config!r} does not exist")
+
+    def extra(name: str, vehicle: str) -> list[str]:
+        args: list[str] = []
+        if pipeline_config and name in ("segmentation", "eigenspace", "bayes"):
+            args += ["--pipeline-config", pipeline_config]
+        if name == "recorder" and record:
+            args += ["-o", record_path(record, vehicle, vs)]
+        return args
+
+    t_start = time.monotonic()
+    with start_system(
+        vs, prefix=prefix, listen=listen, log_dir=log_dir, services=PIPELINE, extra=extra
+    ) as system:
+        if has_image:
+            system.group.start(
+                "uav",
+                [
+                    "service",
+                    "uav",
+                    "--vehicle",
+                    "uav1",
+                    "--prefix",
+                    prefix,
+                    "--connect",
+                    system.endpoint,
+                    "--recording",
+                    str(replay),
+                ],
+            )
+        console.print(f"router {system.endpoint}; services up in {time.monotonic() - t_start:.1f} s")
+        console.print(status_table(collect_status(system.session, prefix, 1.0)))
+        if not replay:
+            console.print("no --replay: serving until Ctrl-C")
+            while True:
+                system.group.check()
+                time.sleep(0.5)  # idle supervision loop of a long-running deployment
+        t_replay = time.monotonic()
+        for v in vs:
+            args = ["--replay", str(replay), "--rate", rate, "--wait-for", ",".join(PIPELINE)]
+            if hz:
+                args += ["--hz", str(hz)]
+            if limit:
+                args += ["--limit", str(limit)]
+            if window:
+                args += ["--window", str(window)]
+            system.start_service("ingest", v, args)
+        follow(system, vs, timeout_s, console)
+        elapsed = time.monotonic() - t_replay
+        summary = summarise(system, vs, elapsed)
+        print_summary(summary, console, record, vs)
+    return summary
+
+
+def follow(system: System, vehicles: list[str], timeout_s: float, console: Any) -> None:
+    """Wait (progress bar) until every ingest is done and every recorder holds the last belief."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    obs = system.observer
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
+        tasks = {v: bar.add_task(f"{v} beliefs", total=None) for v in vehicles}
+
+        def done() -> bool:
+            for v in vehicles:
+                total = obs.counter(f"{v}/ingest", "frames")
+                if total > 0:
+                    bar.update(tasks[v], total=total, completed=min(total, obs.belief_seq.get(v, -1) + 1))
+            return all(obs.counter(f"{v}/ingest", "done", 0) == 1 for v in vehicles)
+
+        obs.wait_for(done, timeout_s, "the end of the replay (ingest done)", system.group.check)
+    for v in vehicles:
+        last = obs.counter(f"{v}/ingest", "last_frame_seq")
+
+        def journaled(v: str = v, last: int = last) -> bool:
+            b = obs.history_last(v, "belief")
+            return b is not None and b.seq >= last
+
+        t_end = time.monotonic() + 30.0
+        while not journaled():
+            system.group.check()
+            if time.monotonic() > t_end:
+                raise InputError(f"{v}: the recorder did not journal the belief of seq {last} within 30 s")
+            with obs.cond:
+                obs.cond.wait(0.1)
+
+
+def summarise(system: System, vehicles: list[str], elapsed_s: float) -> dict[str, dict[str, Any]]:
+    status = collect_status(system.session, system.prefix, 2.0)
+    out: dict[str, dict[str, Any]] = {}
+    for v in vehicles:
+
+        def c(service: str, key: str, default: int = 0, v: str = v) -> int:
+            d = status.get(f"{v}/{service}", {}).get("diag")
+            return default if d is None else int(d.counters.get(key, default))
+
+        label = system.observer.latest(f"{system.prefix}/{v}/label")
+        ingest = status.get(f"{v}/ingest", {}).get("diag")
+        frames = c("ingest", "frames")
+        out[v] = {
+            "frames": frames,
+            "beliefs": c("bayes", "processed"),
+            "submaps": 0 if label is None else label.submap_id + 1,
+            "nodes": 0 if label is None else label.node_id + 1,
+            "loops_opened": c("bayes", "loops_opened"),
+            "loops_confirmed": c("bayes", "loops_confirmed"),
+            "loops_rejected": c("bayes", "loops_rejected"),
+            "relocalized_frames": c("bayes", "relocalized"),
+            "rejected_frames": c("segmentation", "skipped")
+            + sum(
+                (status.get(f"{v}/segmentation", {}).get("diag").rejected.values())
+                if status.get(f"{v}/segmentation", {}).get("diag")
+                else []
+            ),
+            "elapsed_s": round(elapsed_s, 3),
+            "frames_per_s": round(frames / elapsed_s, 1) if elapsed_s else 0.0,
+            "latency_p50_ms": round(ingest.latency_p50_ms, 3) if ingest else None,
+            "latency_p99_ms": round(ingest.latency_p99_ms, 3) if ingest else None,
+        }
+    return out
+
+
+def print_summary(
+    summary: dict[str, dict[str, Any]], console: Any, record: str | None, vehicles: list[str]
+) -> None:
+    from rich.table import Table
+
+    table = Table(title="hiermap up: summary")
+    cols = [
+        "frames",
+        "submaps",
+        "nodes",
+        "loops_confirmed",
+        "loops_opened",
+        "loops_rejected",
+        "relocalized_frames",
+        "frames_per_s",
+        "latency_p50_ms",
+        "latency_p99_ms",
+    ]
+    table.add_column("vehicle")
+    for col in cols:
+        table.add_column(col.replace("_", " "))
+    for v, s in summary.items():
+        table.add_row(v, *[str(s[c]) for c in cols])
+    console.print(table)
+    if record:
+        for v in vehicles:
+            console.print(f"{v}: recorded {record_path(record, v, vehicles)}")
