@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hiermap import types as core
+from hiermap.errors import InputError
 from schemas.errors import RecordingError
 from schemas.recording import (
     RecordingWriter,
@@ -161,3 +164,113 @@ def test_damaged_recordings_raise_recording_error(tmp_path: Path, good_file: byt
 def test_missing_file_raises_recording_error(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="no such recording"):
         list(read_frames(tmp_path / "nope.mcap"))
+
+
+def _strict_json(data: bytes) -> object:
+    def reject(constant: str) -> object:
+        raise ValueError(f"non-JSON constant {constant}")
+
+    return json.loads(data, parse_constant=reject)
+
+
+def test_foxglove_payloads_are_strict_json_and_dead_reckoning_is_composed(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    path = tmp_path / "square.mcap"
+    ranges = np.array([1.0, np.inf, 2.0], np.float32)
+    with RecordingWriter(path) as rec:
+        for i in range(5):  # first frame zero delta, then 4 x (forward 1 m, turn left 90 deg): a square
+            delta = np.zeros(3) if i == 0 else np.array([1.0, 0.0, np.pi / 2])
+            rec.write_frame(
+                core.Frame(
+                    seq=i,
+                    stamp_s=float(i),
+                    ranges_m=ranges,
+                    angle_min_rad=-0.1,
+                    angle_increment_rad=0.1,
+                    max_range_m=5.0,
+                    odom_delta=delta,
+                    gt_pose=np.array([10.0, 20.0, 0.0]),
+                )
+            )
+        rec.write_foxglove(
+            "/ugv1/graph",
+            "foxglove.SceneUpdate",
+            {
+                "deletions": [],
+                "entities": [
+                    {
+                        "timestamp": {"sec": 1, "nsec": 0},
+                        "frame_id": "world",
+                        "id": "node-1",
+                        "spheres": [
+                            {
+                                "pose": {"position": {"x": np.float64(1.0), "y": 0.0, "z": 0.0}},
+                                "size": {"x": 0.3, "y": 0.3, "z": 0.3},
+                                "color": {"r": 1, "g": 0, "b": 0, "a": 1},
+                            }
+                        ],
+                    }
+                ],
+            },
+            stamp_s=1.0,
+        )
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        by_topic: dict[str, list[dict]] = {}
+        for schema, channel, message in reader.iter_messages():
+            if channel.message_encoding == "json":
+                assert (
+                    schema is not None
+                    and schema.name.startswith("foxglove.")
+                    and schema.encoding == "jsonschema"
+                )
+                by_topic.setdefault(channel.topic, []).append(_strict_json(message.data))
+    scans, odom = by_topic["/ugv1/scan"], by_topic["/ugv1/odom"]
+    assert scans[0]["ranges"] == [1.0, 0.0, 2.0]  # +inf is not JSON: drawn as 0
+    assert scans[0]["start_angle"] == -0.1 and scans[0]["end_angle"] == pytest.approx(0.1)
+    assert scans[3]["timestamp"] == {"sec": 3, "nsec": 0}
+    corners = [(p["pose"]["position"]["x"], p["pose"]["position"]["y"]) for p in odom]
+    expected = [(10, 20), (11, 20), (11, 21), (10, 21), (10, 20)]  # starts at the first ground-truth pose
+    assert np.allclose(corners, expected, atol=1e-9)
+    q = odom[1]["pose"]["orientation"]
+    assert (q["z"], q["w"]) == pytest.approx((np.sin(np.pi / 4), np.cos(np.pi / 4)))
+    assert by_topic["/ugv1/gt"][0]["pose"]["position"] == {"x": 10.0, "y": 20.0, "z": 0.0}
+    assert by_topic["/ugv1/graph"][0]["entities"][0]["id"] == "node-1"
+
+
+def test_writer_rejects_bad_calls(tmp_path: Path) -> None:
+    from schemas.messages import Belief
+
+    f = synthetic_frames(1)[0]
+    with RecordingWriter(tmp_path / "w.mcap") as rec:
+        with pytest.raises(InputError, match="stamp_s"):
+            rec.write_frame(dataclasses.replace(f, stamp_s=-1.0))
+        with pytest.raises(InputError, match="carries hiermap.Frame/1, not hiermap.Belief/1"):
+            rec.write_message(
+                "hiermap/ugv1/frame", Belief.from_core(core.Belief(0, 0, 0, 1.0, 0.0, False)), 0.0
+            )
+        with pytest.raises(InputError, match="not a supported Foxglove type"):
+            rec.write_foxglove("/x", "foxglove.Teapot", {}, 0.0)
+        with pytest.raises(InputError, match="not JSON"):
+            rec.write_foxglove("/x", "foxglove.PoseInFrame", {"pose": float("nan")}, 0.0)
+        with pytest.raises(InputError, match="Frame.ranges_m: 1 NaN"):
+            rec.write_frame(dataclasses.replace(f, ranges_m=np.array([np.nan, 1.0], np.float32)))
+        rec.write_frame(f)
+    with pytest.raises(InputError, match="closed"):
+        rec.write_frame(f)
+    with pytest.raises(InputError, match="metadata"):
+        RecordingWriter(tmp_path / "m.mcap", metadata={"config": {"a": 1}})  # type: ignore[dict-item]
+    with pytest.raises(InputError, match="vehicle"):
+        RecordingWriter(tmp_path / "v.mcap", vehicle="bad name")
+    assert [x.seq for x in read_frames(tmp_path / "w.mcap")] == [0]  # rejected calls left no trace
+
+
+def test_duplicate_seq_is_an_error(tmp_path: Path) -> None:
+    path = tmp_path / "dup.mcap"
+    f = synthetic_frames(1)[0]
+    with RecordingWriter(path, foxglove=False) as rec:
+        rec.write_frame(f)
+        rec.write_frame(f)
+    with pytest.raises(RecordingError, match="two frames with seq 0"):
+        list(read_frames(path))
