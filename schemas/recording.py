@@ -23,13 +23,14 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 from mcap.reader import McapReader, make_reader
 from mcap.writer import CompressionType, Writer
+from pydantic_core import PydanticSerializationError, to_json
 
 from hiermap import __version__
 from hiermap import types as core
@@ -84,6 +85,19 @@ def _json_default(obj: Any) -> Any:
     if isinstance(obj, bytes):
         return fg.b64(obj)
     raise TypeError(f"{type(obj).__name__} is not JSON serializable")
+
+
+def _to_strict_json(topic: str, payload: dict) -> bytes:
+    """Compact JSON (pydantic-core, fast); NaN/inf are rejected since JSON has no spelling for them."""
+    try:
+        data = to_json(payload, fallback=_json_default, inf_nan_mode="constants")
+        if b"NaN" in data or b"Infinity" in data:  # maybe inside a string: let the strict encoder decide
+            data = json.dumps(payload, default=_json_default, allow_nan=False, separators=(",", ":")).encode()
+    except (TypeError, ValueError, PydanticSerializationError) as exc:
+        raise InputError(
+            f"payload for {topic!r}: not JSON-serialisable ({exc}); NaN/inf are not JSON"
+        ) from None
+    return data
 
 
 class RecordingWriter:
@@ -158,7 +172,7 @@ class RecordingWriter:
         topic: str,
         schema_name: str,
         schema_encoding: str,
-        schema_data: bytes,
+        schema_data: Callable[[], bytes],
         message_encoding: str,
         metadata: dict[str, str],
     ) -> int:
@@ -173,7 +187,7 @@ class RecordingWriter:
             return known[0]
         schema_id = self._schemas.get(schema_name)
         if schema_id is None:
-            schema_id = self._writer.register_schema(schema_name, schema_encoding, schema_data)
+            schema_id = self._writer.register_schema(schema_name, schema_encoding, schema_data())
             self._schemas[schema_name] = schema_id
         channel_id = self._writer.register_channel(topic, message_encoding, schema_id, metadata)
         self._channels[topic] = (channel_id, schema_name)
@@ -185,18 +199,19 @@ class RecordingWriter:
         if not isinstance(msg, WireMessage) or not type(msg).SCHEMA:
             raise InputError(f"msg: expected a schemas.messages message, got {type(msg).__name__}")
         cls = type(msg)
-        try:
-            expected = message_class_for_key(key, self.prefix)
-        except MessageError:
-            expected = cls  # a key outside the table (e.g. a query reply topic): trust the caller
-        if expected is not cls:
-            raise InputError(f"key {key!r}: carries {expected.SCHEMA_ID}, not {cls.SCHEMA_ID}")
+        if key not in self._channels:  # first message on this key: check it against the key table
+            try:
+                expected = message_class_for_key(key, self.prefix)
+            except MessageError:
+                expected = cls  # a key outside the table (e.g. a query reply topic): trust the caller
+            if expected is not cls:
+                raise InputError(f"key {key!r}: carries {expected.SCHEMA_ID}, not {cls.SCHEMA_ID}")
         log_time = _ns(stamp_s)
         channel_id = self._channel(
             key,
             cls.SCHEMA_ID,
             "jsonschema",
-            json_schema_bytes(cls),
+            lambda: json_schema_bytes(cls),
             CODEC_NAME,
             {"schema": cls.SCHEMA_ID, "codec": CODEC_NAME},
         )
@@ -272,14 +287,11 @@ class RecordingWriter:
     def write_foxglove(self, topic: str, schema_name: str, payload: dict, stamp_s: float) -> None:
         """Record a JSON Foxglove message (`foxglove.SceneUpdate`, `foxglove.FrameTransform`, ...)."""
         schema = fg.schema_for(schema_name)
-        try:
-            data = json.dumps(payload, default=_json_default, allow_nan=False, separators=(",", ":")).encode()
-        except (TypeError, ValueError) as exc:
-            raise InputError(
-                f"payload for {topic!r}: not JSON-serialisable ({exc}); NaN/inf are not JSON"
-            ) from None
+        data = _to_strict_json(topic, payload)
         log_time = _ns(stamp_s)
-        channel_id = self._channel(topic, schema_name, "jsonschema", json.dumps(schema).encode(), "json", {})
+        channel_id = self._channel(
+            topic, schema_name, "jsonschema", lambda: json.dumps(schema).encode(), "json", {}
+        )
         self._writer.add_message(channel_id, log_time, data, log_time)
 
 
