@@ -45,10 +45,10 @@ class LaserConfig(_Strict):
 class OdometryConfig(_Strict):
     """Speedometer + compass odometry (thesis §3.6.1: the tracked vehicle has no wheel odometry)."""
 
-    speed_scale_std: float = Field(0.01, ge=0.0, le=0.5, description="per-run speedometer scale error")
+    speed_scale_std: float = Field(0.02, ge=0.0, le=0.5, description="per-run speedometer scale error")
     speed_noise_std_mps: float = Field(0.05, ge=0.0, le=5.0)
     compass_noise_std_deg: float = Field(0.3, ge=0.0, le=30.0, description="white noise per reading")
-    compass_bias_walk_deg_per_sqrt_s: float = Field(0.05, ge=0.0, le=10.0, description="bias random walk")
+    compass_bias_walk_deg_per_sqrt_s: float = Field(0.1, ge=0.0, le=10.0, description="bias random walk")
 
 
 class MotionConfig(_Strict):

@@ -50,6 +50,14 @@ def _noise_field(rng: np.random.Generator, h: int, w: int, cell_px: float) -> np
     return cv2.resize(g, (w, h), interpolation=cv2.INTER_CUBIC)
 
 
+def _polys_px(world: World, cv: _Canvas) -> list[np.ndarray]:
+    if not world.polygons:
+        return []
+    sizes = [len(q) for q in world.polygons]
+    allpx = cv.px(np.concatenate(world.polygons))
+    return np.split(allpx, np.cumsum(sizes)[:-1])
+
+
 def _jungle_pixels(world: World, cv: _Canvas, rng: np.random.Generator) -> np.ndarray:
     h, w = cv.h, cv.w
     tex = 0.6 * _noise_field(rng, h, w, 40.0 / cv.s) + 0.4 * _noise_field(rng, h, w, 6.0 / cv.s)
@@ -60,13 +68,15 @@ def _jungle_pixels(world: World, cv: _Canvas, rng: np.random.Generator) -> np.nd
     big = world.circles[world.circles[:, 2] > 0.15] if len(world.circles) else world.circles
     shade = rng.uniform(0.6, 1.4, len(big))
     crown = np.clip(big[:, 2] * rng.uniform(6.0, 12.0, len(big)), 1.0, 6.0)
-    for (x, y, _), k, cr in zip(big, shade, crown, strict=False):
-        col = (int(30 * k), int(70 * k), int(28 * k))
-        cv2.circle(img, tuple(cv.px([[x, y]])[0]), cv.radius(cr), col, -1, cv2.LINE_AA, _SHIFT)
+    centres = cv.px(big[:, :2]).tolist()
+    radii = np.maximum(np.round(crown / cv.s * (1 << _SHIFT)), 1).astype(int).tolist()
+    cols = np.column_stack([30 * shade, 70 * shade, 28 * shade]).astype(int).tolist()
+    for c, r, col in zip(centres, radii, cols, strict=True):
+        cv2.circle(img, c, r, col, -1, cv2.LINE_AA, _SHIFT)
     for x, y, r in world.clearings:
         cv2.circle(img, tuple(cv.px([[x, y]])[0]), cv.radius(r), (112, 128, 64), -1, cv2.LINE_AA, _SHIFT)
-    for q in world.polygons:
-        cv2.fillPoly(img, [cv.px(q)], (24, 48, 20), cv2.LINE_AA, _SHIFT)
+    for q in _polys_px(world, cv):  # one call per polygon: overlaps must stay filled
+        cv2.fillPoly(img, [q], (24, 48, 20), cv2.LINE_AA, _SHIFT)
     thick = max(int(round(2 * world.road_half_width_m / cv.s)), 1)
     for pl in world.roads.polylines:
         cv2.polylines(img, [cv.px(pl)], False, (186, 158, 118), thick, cv2.LINE_AA, _SHIFT)
@@ -76,8 +86,8 @@ def _jungle_pixels(world: World, cv: _Canvas, rng: np.random.Generator) -> np.nd
 
 def _roadmap_pixels(world: World, cv: _Canvas, road_width_m: float) -> np.ndarray:
     img = np.full((cv.h, cv.w), 255, np.uint8)
-    for q in world.polygons:
-        cv2.fillPoly(img, [cv.px(q)], 90, cv2.LINE_AA, _SHIFT)
+    for q in _polys_px(world, cv):
+        cv2.fillPoly(img, [q], 90, cv2.LINE_AA, _SHIFT)
     thick = max(int(round(road_width_m / cv.s)), 1)
     for pl in world.roads.polylines:
         cv2.polylines(img, [cv.px(pl)], False, 0, thick, cv2.LINE_AA, _SHIFT)

@@ -52,11 +52,15 @@ def _clearings(rng: np.random.Generator, road_pts: np.ndarray, n: int, half_widt
     return out
 
 
-def _bush(rng: np.random.Generator, centre: np.ndarray, size_m: float) -> np.ndarray:
-    k = int(rng.integers(4, 8))
-    ang = np.sort(rng.uniform(0.0, 2 * math.pi, k))
-    rad = size_m * rng.uniform(0.5, 1.0, k)
-    return centre + np.column_stack([rad * np.cos(ang), rad * np.sin(ang)])
+def _bushes(rng: np.random.Generator, centres: np.ndarray, sizes_m: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Star-shaped polygons with 4..7 vertices at random angles and radii in [0.5, 1] * size."""
+    n = len(centres)
+    k = rng.integers(4, 8, n)
+    ang = np.sort(rng.uniform(0.0, 2 * math.pi, (n, 7)), axis=1)
+    rad = sizes_m[:, None] * rng.uniform(0.5, 1.0, (n, 7))
+    pts = centres[:, None, :] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=2)
+    # drop the 7 - k vertices with the largest angles: still sorted, still star-shaped
+    return tuple(pts[i, : k[i]] for i in range(n))
 
 
 def build_jungle_world(cfg: JungleConfig) -> World:
@@ -88,7 +92,7 @@ def build_jungle_world(cfg: JungleConfig) -> World:
     bxy = rng.uniform(lo, lo + size, (n_b, 2))
     bsize = rng.uniform(0.3, 1.2, n_b)
     bkeep = admissible(bxy, bsize, 0.5)
-    polygons = tuple(_bush(rng, c, s) for c, s in zip(bxy[bkeep], bsize[bkeep], strict=False))
+    polygons = _bushes(rng, bxy[bkeep], bsize[bkeep])
     bounds = np.array([lo, lo, lo + size, lo + size])
     return World(
         kind="jungle", bounds_xy_m=bounds, roads=roads, road_half_width_m=cfg.road_half_width_m,

@@ -23,18 +23,18 @@ _MIN_ANGLE_RAD = math.radians(40.0)
 
 
 def _junctions(rng: np.random.Generator, size_m: float, spacing_m: float) -> np.ndarray:
-    pts: list[np.ndarray] = []
     margin = 0.08 * size_m
-    for _ in range(4000):
-        p = rng.uniform(margin, size_m - margin, 2)
-        if all(np.hypot(*(p - q)) >= spacing_m for q in pts):
-            pts.append(p)
+    darts = rng.uniform(margin, size_m - margin, (4000, 2))
+    pts = darts[:1]
+    for p in darts[1:]:
+        if np.min(np.hypot(*(pts - p).T)) >= spacing_m:
+            pts = np.vstack([pts, p])
     if len(pts) < 4:
         raise ConfigError(
             f"junction_spacing_m={spacing_m} is too large for world_size_m={size_m}: fewer than 4 "
             "junctions fit; lower junction_spacing_m or raise world_size_m"
         )
-    return np.array(pts)
+    return pts
 
 
 def _angle_ok(xy: np.ndarray, chosen: set[tuple[int, int]], u: int, v: int) -> bool:

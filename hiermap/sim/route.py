@@ -78,7 +78,7 @@ def walk_route(
         if best is None or score > best[0]:
             best = (score, steps)
     assert best is not None
-    log.warning("no route with same- and opposite-direction revisits in %d tries (length %.0f m)",
+    log.info("no route with same- and opposite-direction revisits in %d tries (length %.0f m)",
                 tries, length_m)
     return best[1]
 

@@ -81,5 +81,9 @@ def resample_polyline(p: np.ndarray, step_m: float) -> np.ndarray:
 
 def polygons_to_segments(polygons: list[np.ndarray] | tuple[np.ndarray, ...]) -> np.ndarray:
     """(M, 4) segments of closed polygons (the last vertex connects back to the first)."""
-    segs = [np.column_stack([q, np.roll(q, -1, axis=0)]) for q in polygons if len(q) >= 2]
-    return np.concatenate(segs).astype(np.float64) if segs else np.zeros((0, 4))
+    qs = [np.asarray(q, np.float64) for q in polygons if len(q) >= 2]
+    if not qs:
+        return np.zeros((0, 4))
+    a = np.concatenate(qs)
+    b = np.concatenate([np.roll(q, -1, axis=0) for q in qs])
+    return np.hstack([a, b])
