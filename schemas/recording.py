@@ -349,12 +349,14 @@ def _error(path: Path, exc: BaseException) -> RecordingError:
     )
 
 
-def _iter_typed(rec: _Open, topics: Sequence[str] | None) -> Iterator[tuple[str, int, WireMessage]]:
+def _iter_typed(
+    rec: _Open, topics: Sequence[str] | None, *, log_time_order: bool = True
+) -> Iterator[tuple[str, int, WireMessage]]:
     schema_of = rec.typed_topics()
     wanted = list(schema_of) if topics is None else [t for t in schema_of if t in topics]
     if not wanted:
         return
-    for _schema, channel, message in rec.reader.iter_messages(topics=wanted, log_time_order=True):
+    for _schema, channel, message in rec.reader.iter_messages(topics=wanted, log_time_order=log_time_order):
         schema_id = schema_of[channel.topic]
         cls = BY_SCHEMA_ID.get(schema_id)
         if cls is None:
@@ -418,7 +420,7 @@ def read_frames(path: str | Path, *, vehicle: str | None = None) -> Iterator[cor
             topics = [by_vehicle[vehicle]]
         else:
             raise RecordingError(f"{rec.path}: no frames of vehicle {vehicle!r}; it has {sorted(by_vehicle)}")
-        msgs = [m for _t, _lt, m in _iter_typed(rec, topics)]
+        msgs = [m for _t, _lt, m in _iter_typed(rec, topics, log_time_order=False)]
     except Exception as exc:
         rec.close()
         raise _error(rec.path, exc) from None
@@ -472,7 +474,7 @@ def recording_info(path: str | Path) -> dict[str, Any]:
             }
         by_vehicle = _frame_topics(rec)
         frames, beams, has_gt = 0, set(), False
-        for _t, _lt, m in _iter_typed(rec, list(by_vehicle.values())):
+        for _t, _lt, m in _iter_typed(rec, list(by_vehicle.values()), log_time_order=False):
             frames += 1
             beams.add(int(m.ranges_m.shape[0]))
             has_gt = has_gt or m.gt_pose is not None
