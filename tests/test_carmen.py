@@ -243,3 +243,10 @@ def test_stamps_repaired_or_synthesized() -> None:
     assert csail.stamps_source == "synthesized"
     assert [f.stamp_s for f in csail.frames] == [0.0, 1.0, 2.0, 3.0, 4.0]
     assert csail.max_range_m == 50.0 and csail.frames[0].angle_increment_rad == pytest.approx(math.pi / 360)
+
+
+def test_log_without_scans_is_an_input_error(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="no FLASER / ROBOTLASER1 lines"):
+        read_carmen(_write(tmp_path, "# only a comment\nODOM 0 0 0 0 0 0 1 h 1\n"))
+    with pytest.raises(InputError, match="limit=0"):
+        read_carmen(_write(tmp_path, GOOD), limit=0)
