@@ -81,10 +81,10 @@ class JungleConfig(_Strict):
 
     seed: int = Field(0, ge=0)
     vehicles: int = Field(1, ge=1, le=4)
-    length_m: float = Field(1500.0, gt=10.0, le=100_000.0, description="route length per vehicle")
+    length_m: float = Field(1000.0, gt=10.0, le=100_000.0, description="route length per vehicle")
     n_frames: int | None = Field(None, ge=2, description="if set, stop after this many frames instead")
-    world_size_m: float = Field(500.0, ge=100.0, le=5000.0)
-    junction_spacing_m: float = Field(110.0, ge=30.0)
+    world_size_m: float = Field(400.0, ge=100.0, le=5000.0)
+    junction_spacing_m: float = Field(100.0, ge=30.0)
     road_half_width_m: float = Field(2.5, gt=0.5, le=10.0)
     road_wiggle_m: float = Field(8.0, ge=0.0, le=50.0)
     edge_margin_min_m: float = Field(0.3, ge=0.0)
