@@ -93,3 +93,10 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path: Path, args: list[str], messa
 def test_help_teaches_with_examples() -> None:
     res = _sim("--help")
     assert res.returncode == 0 and "hiermap sim -o jungle.mcap" in res.stdout
+
+
+def test_bench_sim_prints_a_table() -> None:
+    cmd = [sys.executable, "-m", "services.cli", "bench", "sim", "--frames", "30"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "laser scans" in res.stdout and "scans/s" in res.stdout
