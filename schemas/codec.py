@@ -118,9 +118,10 @@ def decode(data: bytes, cls: type[M]) -> M:
 
 def decode_any(data: bytes, encoding: str | None = None) -> WireMessage:
     """Decode a payload whose class is named by `encoding` (a Zenoh encoding string like
-    `application/octet-stream;hiermap.Frame/1`, or a bare schema id) or, if None, by its header."""
+    `application/octet-stream;hiermap.Frame/1`, or a bare schema id) or, when the encoding names no
+    schema (None, "", "application/octet-stream"), by the payload's own header."""
     schema_id = None
-    if encoding:
+    if encoding and (";" in encoding or encoding.startswith("hiermap.")):
         schema_id = encoding.rsplit(";", 1)[-1].strip()
         if schema_id not in BY_SCHEMA_ID:
             raise DecodeError(f"encoding: unknown schema {schema_id!r} (known: {sorted(BY_SCHEMA_ID)})")

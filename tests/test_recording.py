@@ -274,3 +274,28 @@ def test_duplicate_seq_is_an_error(tmp_path: Path) -> None:
         rec.write_frame(f)
     with pytest.raises(RecordingError, match="two frames with seq 0"):
         list(read_frames(path))
+
+
+def test_random_corruption_gives_recording_error_or_the_exact_frames(
+    tmp_path: Path, good_file: bytes
+) -> None:
+    """Seeded byte flips anywhere in a file: a reader either raises RecordingError or (when the flip
+    hit bytes no reader uses, e.g. statistics) returns exactly the original frames."""
+    expected = synthetic_frames(30)
+    rng = np.random.default_rng(5)
+    path = tmp_path / "flipped.mcap"
+    errors = 0
+    for _ in range(60):
+        bad = bytearray(good_file)
+        for pos in rng.integers(0, len(bad), int(rng.integers(1, 4))):
+            bad[pos] ^= int(rng.integers(1, 256))
+        path.write_bytes(bytes(bad))
+        try:
+            got = list(read_frames(path))
+        except RecordingError:
+            errors += 1
+            continue
+        assert len(got) == len(expected)
+        for a, b in zip(expected, got, strict=True):
+            assert_frames_equal(a, b)
+    assert errors > 40  # most flips land in CRC-checked chunk data

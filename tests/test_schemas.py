@@ -160,6 +160,7 @@ def test_codec_round_trip_is_bit_exact(name: str) -> None:
     assert codec.encode(back) == data
     assert codec.decode_any(data, codec.encoding_string(type(msg))) == msg
     assert codec.decode_any(data) == msg
+    assert codec.decode_any(data, "application/octet-stream") == msg
     for k, v in msg.__dict__.items():  # equality is strict, but check arrays explicitly too
         if isinstance(v, np.ndarray):
             got = back.__dict__[k]
