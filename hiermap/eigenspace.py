@@ -13,7 +13,8 @@ number of frames. In the new basis U (d×λ), the submap Gaussians need no re-pr
 * W̄^i = Uᵀ(s̄_i − Ψ)                                           (eq 3.20)
 * σ^i = 1/(f_i−1) Σ_j ‖Uᵀ(s_ij − s̄_i)‖² = tr(Uᵀ M_i U)/(f_i−1) = ⟨M_i, UUᵀ⟩_F/(f_i−1)   (eq 3.21)
 
-the Frobenius product computed for all submaps as one (n_submaps × d(d+1)/2) mat-vec. Frames
+the Frobenius product computed for all submaps as one (n_submaps × d(d+1)/2) mat-vec. Per node only
+f and Σs are kept, giving node means Uᵀ(s̄_node − Ψ) (the node-appearance extension). Frames
 between rebuilds are projected with the current basis, W = Uᵀ(s − Ψ) (eq 3.12–3.13).
 """
 
@@ -35,7 +36,9 @@ class EigenspaceConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     n_components: int = Field(40, ge=1, description="λ, leading eigenvectors kept (thesis: 20–80)")
-    clip_range_m: float | None = Field(None, gt=0, description="clip ranges before PCA (None: max range)")
+    clip_range_m: float | None = Field(20.0, gt=0, description="clip ranges before PCA (None: max range)")
+    feature: str = Field("sorted", pattern="^(ranges|sorted)$",
+                         description="ranges: the scan as is (thesis); sorted: ranges in increasing order")
 
 
 def sign_fix(U: np.ndarray) -> np.ndarray:
@@ -68,6 +71,12 @@ class Eigenspace:
         self._means: list[np.ndarray] = []
         self._scatter = np.zeros((0, 0), np.float32)  # (capacity, d(d+1)/2) packed M_i
         self._triu: tuple[np.ndarray, np.ndarray] | None = None
+        self._node_id = -1
+        self._node_n = 0
+        self._node_S1: np.ndarray | None = None
+        self._node_ids: list[int] = []
+        self._node_counts: list[int] = []
+        self._node_means: list[np.ndarray] = []
         self._version = 0
         self._mean = np.zeros(0)
         self._U = np.zeros((0, 0))
@@ -83,6 +92,8 @@ class Eigenspace:
             z = self.aligner.align(z, frame)
         if self.cfg.clip_range_m is not None:
             z = np.minimum(z, self.cfg.clip_range_m)
+        if self.cfg.feature == "sorted":
+            z = np.sort(z)
         return z
 
     def step(self, frame: Frame, label: Label) -> tuple[EigenFrame, EigenModel | None]:
@@ -97,6 +108,12 @@ class Eigenspace:
         if self._d is None:
             self._init(s)
         model = None
+        if label.node_id != self._node_id:
+            if self._node_n > 0:
+                self._node_ids.append(self._node_id)
+                self._node_counts.append(self._node_n)
+                self._node_means.append(self._node_S1 / self._node_n + self._K)
+            self._node_id, self._node_n, self._node_S1 = label.node_id, 0, np.zeros(self._d)
         if label.submap_id != self._cur_id:
             if self._cur_id >= 0 and self._cur_n > 0:
                 self._close_submap()
@@ -105,6 +122,8 @@ class Eigenspace:
             self._cur_S1 = np.zeros(self._d)
             self._cur_S2 = np.zeros((self._d, self._d), order="F")
         sp = s - self._K
+        self._node_n += 1
+        self._node_S1 += sp
         self._cur_n += 1
         self._cur_S1 += sp
         dsyr(1.0, sp, a=self._cur_S2, overwrite_a=True)
@@ -157,6 +176,9 @@ class Eigenspace:
         tr = (self._scatter[:k] @ P2[self._triu].astype(np.float32)).astype(np.float64) if k else np.zeros(0)
         spreads = np.where(counts > 1, np.maximum(tr, 0.0) / np.maximum(counts - 1, 1), 0.0)
         means = (np.asarray(self._means) - self._mean) @ U
+        node_means = (np.asarray(self._node_means) - self._mean) @ U
         return EigenModel(version=self._version, seq=seq, mean=self._mean.copy(), basis=U.copy(),
                           submap_ids=np.asarray(self._ids, np.int64), submap_means=means,
-                          submap_spreads=spreads, submap_counts=counts, eigenvalues=evals)
+                          submap_spreads=spreads, submap_counts=counts, eigenvalues=evals,
+                          node_ids=np.asarray(self._node_ids, np.int64), node_means=node_means,
+                          node_counts=np.asarray(self._node_counts, np.int64))

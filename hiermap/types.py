@@ -96,6 +96,9 @@ class EigenModel:
     submap_counts: np.ndarray
     vehicle: str = ""
     eigenvalues: np.ndarray | None = None  # (lambda,) variances along U's columns (T^0 background model)
+    node_ids: np.ndarray | None = None  # (m,) int64 nodes of the completed submaps
+    node_means: np.ndarray | None = None  # (m, lambda) mean eigenframe of each node (node appearance)
+    node_counts: np.ndarray | None = None  # (m,) frames per node
 
 
 @dataclass(frozen=True)

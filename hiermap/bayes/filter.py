@@ -35,23 +35,30 @@ TINY = 1e-300
 class BayesConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     observation_model: str = Field("gaussian", pattern="^(gaussian|thesis)$")
-    obs_weight: float = Field(0.05, ge=0, description="tempering of the log-likelihood per frame")
+    node_appearance: bool = Field(True, description="nodes use their own mean eigenframe (with their "
+                                  "submap's spread) instead of the submap mean (thesis eq 3.29)")
+    obs_weight: float = Field(0.2, ge=0, description="tempering of the log-likelihood per frame")
     evidence_spacing_m: float = Field(1.0, gt=0, description="travel that counts as one full observation")
     var_floor: float = Field(1e-3, gt=0, description="floor on per-dimension variances")
     unmapped_offset: float = Field(0.0, description="added to the T^0 log-likelihood (before weighting)")
+    unmapped_model: str = Field("recent", pattern="^(recent|background)$",
+                                description="T^0 likelihood: last mapped submap, or whole-map PCA density")
     thesis_unmapped_loglik: float = Field(-0.5, description="T^0 log-likelihood for the thesis model")
     exclusion_m: float = Field(20.0, ge=0, description="recent travel excluded from the candidates")
-    motion_sigma_m: float = Field(4.0, gt=0, description="σ of the node motion model, metres")
+    motion_sigma_m: float = Field(3.0, gt=0, description="σ of the node motion model, metres")
     band_sigmas: float = Field(3.0, gt=0)
-    gamma: float = Field(0.3, ge=0, le=1, description="γ: P(move to next submap | shift reported)")
+    gamma: float = Field(0.9, ge=0, le=1, description="γ: P(move to next submap | shift reported)")
     p_enter_per_m: float = Field(0.02, ge=0, le=1, description="T^0 → mapped, per metre")
     p_leave_per_m: float = Field(0.01, ge=0, le=1, description="mapped → T^0, per metre")
     top_k: int = Field(5, ge=1)
+    relocalize_min_mass: float = Field(0.0, ge=0, le=1,
+                                       description="name the best mapped node when its confidence >= this")
     open_threshold: float = Field(0.5, ge=0, le=1)
     hold_threshold: float = Field(0.3, ge=0, le=1)
     confirm_m: float = Field(10.0, ge=0)
     reject_m: float = Field(8.0, ge=0)
     consistency_nodes: int = Field(2, ge=0)
+    support_scale_m: float = Field(20.0, ge=0, description="confidence × (1-exp(-support/scale)); 0: off")
 
 
 class TopologicalFilter:
@@ -125,10 +132,17 @@ class TopologicalFilter:
             ll_sub = submap_loglik(eig.w, m.submap_means, m.submap_spreads, cfg.observation_model,
                                    cfg.var_floor)
             rows = np.searchsorted(m.submap_ids, np.asarray(self._node_submap[:n]))
-            ll0 = background_loglik(eig.w, m.eigenvalues, cfg.observation_model, cfg.var_floor,
-                                    cfg.thesis_unmapped_loglik) + cfg.unmapped_offset
+            ll_nodes = ll_sub[rows]
+            if cfg.node_appearance and m.node_means is not None and len(m.node_ids) >= n:
+                ll_nodes = submap_loglik(eig.w, m.node_means[:n], m.submap_spreads[rows],
+                                         cfg.observation_model, cfg.var_floor)
+            if cfg.unmapped_model == "recent" and len(m.submap_ids) > 0:
+                ll0 = float(ll_sub[-1]) + cfg.unmapped_offset
+            else:
+                ll0 = background_loglik(eig.w, m.eigenvalues, cfg.observation_model, cfg.var_floor,
+                                        cfg.thesis_unmapped_loglik) + cfg.unmapped_offset
             logp[0] += weight * ll0
-            logp[1:] += weight * ll_sub[rows]
+            logp[1:] += weight * ll_nodes
         logp -= logsumexp(logp)
         self._logp = logp
         return self._belief(label, step_m)
@@ -179,8 +193,11 @@ class TopologicalFilter:
             best = int(order[0])
             best_sub = self._node_submap[best]
             conf = float(p[1 + max(0, best - 1): 1 + min(n, best + 2)].sum())
-        relocalized = n > 0 and float(p[1 + best]) > float(p[0])
+        relocalized = n > 0 and conf >= cfg.relocalize_min_mass
         state, hnode, events = self._hyp.step(int(label.seq), label.node_id, best, best_sub, conf, step_m)
+        if cfg.support_scale_m > 0:
+            support = self._hyp.support_m if state in ("open", "confirmed") else 0.0
+            conf *= 1.0 - float(np.exp(-(support + step_m) / cfg.support_scale_m))
         if relocalized:
             node_id, sub_id, prob = best, best_sub, float(p[1 + best])
         else:

@@ -1,0 +1,106 @@
+"""Eigenspace (thesis §3.4): rebuild from running sums equals PCA from scratch; submap Gaussians."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hiermap.eigenspace import Eigenspace, EigenspaceConfig
+from hiermap.segmentation import FrameRejected, Segmenter
+from hiermap.types import Frame, Label
+
+D = 97
+
+
+def make_stream(n: int, seed: int, submap_len: int = 13) -> tuple[list[Frame], list[Label]]:
+    rng = np.random.default_rng(seed)
+    frames, labels = [], []
+    base = rng.uniform(1, 10, D)
+    for i in range(n):
+        if i % submap_len == 0:
+            base = rng.uniform(1, 10, D)
+        z = base + 0.3 * rng.standard_normal(D)
+        frames.append(Frame(i, 0.1 * i, z.astype(np.float32), -np.pi / 2, np.pi / (D - 1), 30.0, np.zeros(3)))
+        sub = i // submap_len
+        labels.append(Label(i, sub, sub, i % submap_len == 0, i % submap_len == 0, "", 0.0, 0.0, float(i),
+                            np.zeros(3)))
+    return frames, labels
+
+
+def test_rebuild_from_sums_equals_pca_from_scratch() -> None:
+    frames, labels = make_stream(200, seed=0)
+    es = Eigenspace(EigenspaceConfig(n_components=12, clip_range_m=None, feature="ranges"))
+    models = []
+    for f, lb in zip(frames, labels, strict=True):
+        eig, model = es.step(f, lb)
+        if model is not None:
+            models.append((f.seq, model))
+    assert len(models) == 200 // 13
+    seq, m = models[-1]
+    X = np.array([f.ranges_m for f in frames[:seq]], dtype=np.float64)  # frames before the shift
+    psi = X.mean(0)
+    C = (X - psi).T @ (X - psi) / len(X)
+    evals, evecs = np.linalg.eigh(C)
+    top = evecs[:, ::-1][:, :12]
+    np.testing.assert_allclose(m.mean, psi, atol=1e-9)
+    np.testing.assert_allclose(m.eigenvalues, evals[::-1][:12], rtol=1e-8)
+    np.testing.assert_allclose(np.abs(np.sum(top * m.basis, axis=0)), 1.0, atol=1e-7)  # same up to sign
+    np.testing.assert_allclose(m.basis.T @ m.basis, np.eye(12), atol=1e-10)
+    # submap Gaussians (eq 3.20, 3.21) by direct projection of the stored frames
+    subs = np.array([lb.submap_id for lb in labels[:seq]])
+    for row, sid in enumerate(m.submap_ids):
+        W = (X[subs == sid] - m.mean) @ m.basis
+        wbar = W.mean(0)
+        sigma = np.sum((W - wbar) ** 2) / (len(W) - 1)
+        np.testing.assert_allclose(m.submap_means[row], wbar, atol=1e-8)
+        assert m.submap_spreads[row] == pytest.approx(sigma, rel=1e-4)
+        assert m.submap_counts[row] == len(W)
+
+
+def test_eigenframe_uses_current_basis_and_model_only_at_shifts() -> None:
+    frames, labels = make_stream(60, seed=1)
+    es = Eigenspace(EigenspaceConfig(n_components=8, feature="ranges", clip_range_m=None))
+    model = None
+    for f, lb in zip(frames, labels, strict=True):
+        eig, new = es.step(f, lb)
+        assert (new is not None) == (lb.submap_shift and lb.seq > 0)
+        model = new or model
+        if model is None:
+            assert eig.model_version == 0 and np.all(eig.w == 0)
+        else:
+            assert eig.model_version == model.version
+            expect = model.basis.T @ (f.ranges_m.astype(float) - model.mean)
+            np.testing.assert_allclose(eig.w, expect, atol=1e-9)
+
+
+def test_fewer_beams_than_lambda_pads() -> None:
+    frames, labels = make_stream(40, seed=2)
+    es = Eigenspace(EigenspaceConfig(n_components=200))
+    out = [es.step(f, lb) for f, lb in zip(frames, labels, strict=True)]
+    m = [mm for _, mm in out if mm is not None][-1]
+    assert m.basis.shape == (D, 200) and out[-1][0].w.shape == (200,)
+
+
+def test_rejects_mismatched_or_repeated_input_without_state_change() -> None:
+    frames, labels = make_stream(30, seed=3)
+    es = Eigenspace()
+    for f, lb in zip(frames[:20], labels[:20], strict=True):
+        es.step(f, lb)
+    n = es.n_frames
+    with pytest.raises(FrameRejected):
+        es.step(frames[19], labels[19])  # duplicate
+    with pytest.raises(FrameRejected):
+        es.step(frames[21], labels[20])  # label for another frame
+    bad = Frame(20, 2.0, np.ones(D + 1, np.float32), -1.5, 0.01, 30.0, np.zeros(3))
+    with pytest.raises(FrameRejected):
+        es.step(bad, labels[20])  # beam count change
+    assert es.n_frames == n
+    es.step(frames[20], labels[20])
+    assert es.n_frames == n + 1
+
+
+def test_with_real_segmenter_labels() -> None:
+    frames, _ = make_stream(80, seed=4)
+    seg, es = Segmenter(), Eigenspace()
+    versions = [es.step(f, seg.step(f))[0].model_version for f in frames]
+    assert versions == sorted(versions)
