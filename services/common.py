@@ -37,19 +37,35 @@ def load_pipeline_config(path: str | None) -> Any:
         raise ConfigError(f"pipeline config {path!r} is invalid: {exc}") from None
 
 
+def _signature(msg: Any) -> tuple[int, ...] | None:
+    """The sizes that stay fixed along one stream: beams of a frame, λ of an eigenframe, (d, λ) of a
+    model. None for messages without such sizes."""
+    name = type(msg).__name__
+    if name == "Frame":
+        return (int(msg.ranges_m.shape[0]),)
+    if name == "EigenFrame":
+        return (int(msg.w.shape[0]),)
+    if name == "EigenModel":
+        return (int(msg.mean.shape[0]), int(msg.basis.shape[1]))
+    return None
+
+
 class VehicleGuard:
-    """Rejects messages of another vehicle and frames whose beam count differs from the stream's."""
+    """Rejects messages of another vehicle and messages whose fixed sizes (beams, λ, d) differ from
+    the first accepted message of the same stream. The codec already checked each message on its
+    own (dtypes, shapes consistent within it, finite numbers, caps); this is the across-messages
+    part, so a forged frame with another beam count can never take the place of a real one."""
 
     def __init__(self, vehicle: str):
         self.vehicle = vehicle
-        self.n_beams: int | None = None
+        self.sizes: dict[str, tuple[int, ...]] = {}
 
     def check(self, stream: str, msg: Any) -> None:
         if getattr(msg, "vehicle", self.vehicle) != self.vehicle:
             raise Invalid(f"{stream}.vehicle={msg.vehicle!r} but this service serves {self.vehicle!r}")
-        if stream == "frame":
-            n = int(msg.ranges_m.shape[0])
-            if self.n_beams is None:
-                self.n_beams = n
-            elif n != self.n_beams:
-                raise Invalid(f"frame seq={msg.seq}: {n} beams but the stream has {self.n_beams}")
+        sig = _signature(msg)
+        if sig is None:
+            return
+        ref = self.sizes.setdefault(stream, sig)
+        if sig != ref:
+            raise Invalid(f"{stream} seq={msg.seq}: sizes {sig} but the stream has {ref}")

@@ -127,6 +127,7 @@ class IngestStage(StageLogic):
             s = self.settings
             rate = None if s.rate == "max" else float(s.rate)
             t0, stamp0 = time.monotonic(), self.frames[0].stamp_s
+            self.t_first = t0
             for i, frame in enumerate(self.frames):
                 with self.cond:
                     while i - self._acked_index() > s.window and not self.runtime.stop.is_set():
@@ -147,6 +148,7 @@ class IngestStage(StageLogic):
             with self.cond:
                 while self.acked < self.seqs[-1] and not self.runtime.stop.is_set():
                     self.cond.wait(0.5)
+            self.replay_ms = int((time.monotonic() - t0) * 1e3)
             self.done = not self.runtime.stop.is_set()
             log.info("%s/ingest: replay done (%d frames)", s.vehicle, len(self.frames))
         except Exception:
@@ -162,6 +164,7 @@ class IngestStage(StageLogic):
                 acked=self.acked,
                 last_frame_seq=self.seqs[-1],
                 done=int(self.done),
+                replay_ms=getattr(self, "replay_ms", -1),
             )
             d.latency_ms.extend(self.latency_ms)
             self.latency_ms.clear()

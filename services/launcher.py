@@ -243,6 +243,7 @@ class System:
     prefix: str
     vehicles: list[str]
     children: dict[str, Child] = field(default_factory=dict)
+    args: dict[str, list[str]] = field(default_factory=dict)
 
     def service_args(self, name: str, vehicle: str, extra: list[str] | None = None) -> list[str]:
         return [
@@ -260,6 +261,29 @@ class System:
     def start_service(self, name: str, vehicle: str, extra: list[str] | None = None) -> Child:
         child = self.group.start(f"{vehicle}/{name}", self.service_args(name, vehicle, extra))
         self.children[f"{vehicle}/{name}"] = child
+        self.args[f"{vehicle}/{name}"] = list(extra or [])
+        return child
+
+    def kill(self, name: str, deadline_s: float = 10.0) -> None:
+        """SIGKILL one service ("ugv1/bayes") and wait until its liveliness token is gone."""
+        child = self.children.pop(name)
+        self.group.children.remove(child)
+        child.proc.kill()
+        child.proc.wait(deadline_s)
+        t_end = time.monotonic() + deadline_s
+        while name in self.observer.alive():
+            if time.monotonic() > t_end:
+                raise LaunchError(
+                    f"{name} killed but its liveliness token is still there after {deadline_s} s"
+                )
+            with self.observer.cond:
+                self.observer.cond.wait(0.05)
+
+    def restart(self, name: str, deadline_s: float = 60.0) -> Child:
+        """Start a killed service again with the same arguments and wait for its liveliness."""
+        vehicle, service = name.split("/", 1)
+        child = self.start_service(service, vehicle, self.args[name])
+        self.observer.wait_alive({name}, deadline_s, self.group.check)
         return child
 
 

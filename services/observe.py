@@ -61,12 +61,32 @@ def collect_status(session: zenoh.Session, prefix: str, timeout_s: float = 2.0) 
     return out
 
 
-def print_status(prefix: str, connect: str, timeout_s: float = 2.0) -> None:
+def status_json(status: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    out = {}
+    for name, entry in sorted(status.items()):
+        d = entry["diag"]
+        out[name] = {"alive": entry["alive"]}
+        if d is not None:
+            out[name].update(
+                counters=dict(d.counters),
+                rejected=dict(d.rejected),
+                latency_p50_ms=d.latency_p50_ms,
+                latency_p99_ms=d.latency_p99_ms,
+            )
+    return out
+
+
+def print_status(prefix: str, connect: str, timeout_s: float = 2.0, as_json: bool = False) -> None:
+    import json
+
     from rich.console import Console
 
     with open_session(zenoh_config(connect=connect)) as session:
         status = collect_status(session, prefix, timeout_s)
-    Console().print(status_table(status))
+    if as_json:
+        print(json.dumps(status_json(status), indent=1))
+    else:
+        Console(width=max(120, Console().width)).print(status_table(status))
     if not status:
         raise NotAvailable(f"no hiermap service answered under {prefix!r} via {connect}")
 
@@ -75,29 +95,24 @@ def status_table(status: dict[str, dict[str, Any]]) -> Any:
     from rich.table import Table
 
     table = Table(title="hiermap services")
-    for col in (
-        "vehicle/service",
-        "alive",
-        "processed",
-        "last seq",
-        "rejected",
-        "latency p50/p99 ms",
-        "counters",
-    ):
-        table.add_column(col)
+    for col in ("vehicle", "service", "alive", "processed", "last seq", "rejected", "p50/p99 ms", "counters"):
+        table.add_column(col, overflow="fold")
     for name in sorted(status):
         entry = status[name]
         d = entry["diag"]
+        vehicle, service = name.split("/", 1)
+        alive = "yes" if entry["alive"] else "no"
         if d is None:
-            table.add_row(name, "yes" if entry["alive"] else "no", "", "", "", "", "")
+            table.add_row(vehicle, service, alive, "", "", "", "", "")
             continue
         c = dict(d.counters)
         rejected = ", ".join(f"{k}={v}" for k, v in d.rejected.items()) or "0"
-        shown = ("received", "duplicates", "skipped", "pending", "repairs", "done", "submaps", "relocalized")
-        extra = " ".join(f"{k}={c[k]}" for k in shown if k in c)
+        shown = ("duplicates", "skipped", "pending", "repairs", "done", "submaps", "relocalized")
+        extra = " ".join(f"{k}={c[k]}" for k in shown if c.get(k))
         table.add_row(
-            name,
-            "yes" if entry["alive"] else "no",
+            vehicle,
+            service,
+            alive,
             str(c.get("processed", "")),
             str(c.get("last_seq", "")),
             rejected,

@@ -27,6 +27,7 @@ from pydantic import Field
 from hiermap.errors import InputError
 from schemas.keys import message_class_for_key
 from schemas.messages import Frame, GeoImage
+from services.common import VehicleGuard
 from services.settings import ServiceSettings
 from services.stage import StageLogic, StageRuntime, parse_range, query_params
 from services.wire import WrongSchema, decode
@@ -53,6 +54,7 @@ class RecorderStage(StageLogic):
         self.unstamped: list[tuple[str, Any]] = []
         self.writer: Any = None
         self.counts: dict[str, int] = {}
+        self.guard = VehicleGuard(settings.vehicle)
 
     # ---- intake (callback threads: lean, one lock) ----------------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -73,6 +75,12 @@ class RecorderStage(StageLogic):
             return
         with self.lock:
             rt.diag.received += 1
+            if not key.startswith(f"{self.prefix}/uav/"):
+                try:
+                    self.guard.check(key, msg)
+                except InputError as exc:
+                    rt.diag.reject("invalid", str(exc), key)
+                    return
             ident = (key, int(msg.seq), digest)
             if ident in self.seen:
                 rt.diag.extra["duplicates"] = rt.diag.extra.get("duplicates", 0) + 1

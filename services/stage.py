@@ -401,6 +401,7 @@ class StageRuntime:
 
         d = self.diag
         counters = {
+            "cpu_ms": int(time.process_time() * 1e3),
             "received": d.received,
             "processed": d.processed,
             "duplicates": self.joiner.duplicates,

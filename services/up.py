@@ -174,7 +174,15 @@ def summarise(system: System, vehicles: list[str], elapsed_s: float) -> dict[str
                 else []
             ),
             "elapsed_s": round(elapsed_s, 3),
-            "frames_per_s": round(frames / elapsed_s, 1) if elapsed_s else 0.0,
+            "replay_s": c("ingest", "replay_ms") / 1e3,
+            "frames_per_s": round(frames * 1e3 / c("ingest", "replay_ms"), 1)
+            if c("ingest", "replay_ms") > 0
+            else 0.0,
+            "cpu_s": {
+                k.split("/", 1)[1]: round(e["diag"].counters.get("cpu_ms", 0) / 1e3, 2)
+                for k, e in status.items()
+                if k.startswith(f"{v}/") and e.get("diag") is not None
+            },
             "latency_p50_ms": round(ingest.latency_p50_ms, 3) if ingest else None,
             "latency_p99_ms": round(ingest.latency_p99_ms, 3) if ingest else None,
         }

@@ -144,6 +144,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         prefix: str = typer.Option("hiermap", help="Key prefix."),
         connect: str = typer.Option("tcp/127.0.0.1:7447", help=CONNECT_HELP),
         timeout: float = typer.Option(2.0, help="Seconds to wait for replies."),
+        as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
     ) -> None:
         """Liveliness of every service of every vehicle, with its latest diag counters.
 
@@ -151,7 +152,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         """
         from services.observe import print_status
 
-        print_status(prefix=prefix, connect=connect, timeout_s=timeout)
+        print_status(prefix=prefix, connect=connect, timeout_s=timeout, as_json=as_json)
 
     @bench.command("pipeline")
     def bench_pipeline(

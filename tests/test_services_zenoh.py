@@ -1,0 +1,259 @@
+"""Multi-process integration tests of the distributed service over a real loopback router.
+
+Each test starts the router and the stages as separate OS processes (`services.launcher`), replays
+the first frames of a bundled real recording (ACES, Radish) and compares what the recorder
+journaled with the offline pipeline (`run_batch`) bit for bit. Waits are conditions with deadlines.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.catalog import PIPELINE
+from services.compare import diff_outputs, recorded_messages
+from services.launcher import System, child_env, start_system
+
+pytestmark = pytest.mark.zenoh
+REC = str(Path(__file__).resolve().parents[1] / "recordings" / "aces.mcap")
+
+
+def recorder_args(out: Path):
+    return lambda name, vehicle: ["-o", str(out)] if name == "recorder" else []
+
+
+def wait_done(system: System, vehicle: str = "ugv1", deadline_s: float = 120.0) -> None:
+    obs = system.observer
+    obs.wait_for(
+        lambda: obs.counter(f"{vehicle}/ingest", "done", 0) == 1,
+        deadline_s,
+        "ingest done",
+        system.group.check,
+    )
+    last = obs.counter(f"{vehicle}/ingest", "last_frame_seq")
+    t_end = time.monotonic() + 30
+    while True:
+        b = obs.history_last(vehicle, "belief")
+        if b is not None and b.seq >= last:
+            return
+        assert time.monotonic() < t_end, "recorder never journaled the last belief"
+        with obs.cond:
+            obs.cond.wait(0.1)
+
+
+def wait_belief(system: System, seq: int, vehicle: str = "ugv1", deadline_s: float = 60.0) -> None:
+    obs = system.observer
+    obs.wait_for(
+        lambda: obs.belief_seq.get(vehicle, -1) >= seq, deadline_s, f"belief seq {seq}", system.group.check
+    )
+
+
+def test_rate_max_equals_offline_and_serves_late_joiners(tmp_path, offline_reference) -> None:
+    limit = 300
+    out = tmp_path / "dist.mcap"
+    with start_system(["ugv1"], log_dir=tmp_path / "logs", extra=recorder_args(out)) as system:
+        system.start_service(
+            "ingest",
+            "ugv1",
+            ["--replay", REC, "--rate", "max", "--limit", str(limit), "--wait-for", ",".join(PIPELINE)],
+        )
+        wait_done(system)
+        ref = offline_reference(REC, limit)
+        # late joiner: a fresh session gets the current model and belief at once (no rebuild needed)
+        model = system.observer.latest("hiermap/ugv1/eigen/model")
+        belief = system.observer.latest("hiermap/ugv1/belief")
+        assert model == ref["eigen/model"][-1]
+        assert belief == ref["belief"][-1]
+        # operator commands against the live system
+        q = subprocess.run(
+            [sys.executable, "-m", "services.cli", "query", "node", "--connect", system.endpoint],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=child_env(),
+        )
+        assert q.returncode == 0, q.stderr
+        b = ref["belief"][-1]
+        assert f"node {b.node_id} submap {b.submap_id}" in q.stdout and f"seq {b.seq}" in q.stdout
+        st = subprocess.run(
+            [sys.executable, "-m", "services.cli", "status", "--json", "--connect", system.endpoint],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=child_env(),
+        )
+        assert st.returncode == 0, st.stderr
+        status = json.loads(st.stdout)
+        for name in ("ingest", "segmentation", "eigenspace", "bayes", "lcai", "recorder"):
+            assert status[f"ugv1/{name}"]["alive"]
+        assert status["ugv1/bayes"]["counters"]["processed"] == limit
+        assert status["ugv1/ingest"]["counters"]["done"] == 1
+        # history range query on the recorder
+        got = [
+            r.ok
+            for r in system.session.get("hiermap/ugv1/query/history?key=label;from=10;to=14", timeout=10)
+            if r.ok is not None
+        ]
+        assert len(got) == 5
+    dist = recorded_messages(str(out))
+    assert diff_outputs(ref, dist) == []
+    assert len(dist["belief"]) == limit
+
+
+def test_finite_rate_equals_offline(tmp_path, offline_reference) -> None:
+    limit = 120
+    out = tmp_path / "dist.mcap"
+    with start_system(["ugv1"], log_dir=tmp_path / "logs", extra=recorder_args(out)) as system:
+        system.start_service(
+            "ingest",
+            "ugv1",
+            ["--replay", REC, "--hz", "120", "--limit", str(limit), "--wait-for", ",".join(PIPELINE)],
+        )
+        wait_done(system)
+        ingest = system.observer.diag["ugv1/ingest"]
+        assert ingest.counters["replay_ms"] >= 1000 * (limit - 1) / 120 * 0.95  # really paced
+    assert diff_outputs(offline_reference(REC, limit), recorded_messages(str(out))) == []
+
+
+def test_kill_minus_9_and_restart_of_each_stage(tmp_path, offline_reference) -> None:
+    limit = 300
+    out = tmp_path / "dist.mcap"
+    with start_system(["ugv1"], log_dir=tmp_path / "logs", extra=recorder_args(out)) as system:
+        system.start_service(
+            "ingest",
+            "ugv1",
+            [
+                "--replay",
+                REC,
+                "--hz",
+                "150",
+                "--window",
+                "16",
+                "--limit",
+                str(limit),
+                "--wait-for",
+                ",".join(PIPELINE),
+            ],
+        )
+        for i, name in enumerate(("segmentation", "eigenspace", "bayes", "lcai", "recorder", "ingest")):
+            wait_belief(system, 30 * (i + 1))
+            system.kill(f"ugv1/{name}")
+            system.restart(f"ugv1/{name}")
+        wait_done(system)
+    dist = recorded_messages(str(out))
+    assert diff_outputs(offline_reference(REC, limit), dist) == []
+    # lcai recovered too: one configuration per submap, the last one holds every submap in order
+    configs = [
+        msg
+        for key, _s, msg in __import__("schemas.recording", fromlist=["read_messages"]).read_messages(
+            str(out), keys=["hiermap/ugv1/map/config"]
+        )
+    ]
+    n_submaps = dist["label"][-1].submap_id + 1
+    assert len({c.seq for c in configs}) == n_submaps
+    assert np.array_equal(max(configs, key=lambda c: c.seq).submap_ids, np.arange(n_submaps))
+
+
+def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_reference) -> None:
+    from schemas import codec
+    from schemas import messages as m
+
+    limit = 150
+    out = tmp_path / "dist.mcap"
+    ref = offline_reference(REC, limit)
+    with start_system(["ugv1"], log_dir=tmp_path / "logs", extra=recorder_args(out)) as system:
+        system.start_service(
+            "ingest",
+            "ugv1",
+            [
+                "--replay",
+                REC,
+                "--hz",
+                "150",
+                "--window",
+                "8",
+                "--limit",
+                str(limit),
+                "--wait-for",
+                ",".join(PIPELINE),
+            ],
+        )
+        wait_belief(system, 20)
+        s = system.session
+        future = 100  # a seq not yet processed: a bad message must not take the real one's place
+        frame, label = m.Frame.model_validate(ref_frame(future)), ref["label"][future]
+        eig, model = ref["eigen/frame"][future], ref["eigen/model"][-1]
+        enc = {c: codec.encoding_string(c) for c in (m.Frame, m.Label, m.EigenFrame, m.EigenModel)}
+        bad: dict[str, list[tuple[bytes, str]]] = {
+            "frame": [
+                (b"\x00garbage", enc[m.Frame]),
+                (codec.encode(label), enc[m.Label]),  # wrong schema
+                (codec.encode(frame), enc[m.Frame].replace("/1", "/9")),  # wrong version
+                (
+                    codec.encode(frame.model_copy(update={"ranges_m": frame.ranges_m[:90]})),
+                    enc[m.Frame],
+                ),  # size
+                (nan_payload(codec.encode(frame)), enc[m.Frame]),  # NaN odometry
+                (codec.encode(frame.model_copy(update={"vehicle": "ugv9"})), enc[m.Frame]),  # other vehicle
+            ],
+            "label": [(b"HMW1\xff\xff\xff\xff", enc[m.Label]), (codec.encode(frame), enc[m.Frame])],
+            "eigen/frame": [
+                (b"", enc[m.EigenFrame]),
+                (codec.encode(eig.model_copy(update={"w": eig.w[:-1]})), enc[m.EigenFrame]),
+            ],
+            "eigen/model": [
+                (b"x" * 64, enc[m.EigenModel]),
+                (
+                    codec.encode(
+                        model.model_copy(
+                            update={
+                                "seq": future,
+                                "version": 999,
+                                "mean": model.mean[:-2],
+                                "basis": model.basis[:-2],
+                            }
+                        )
+                    ),
+                    enc[m.EigenModel],
+                ),
+            ],
+        }
+        for suffix, payloads in bad.items():
+            for payload, encoding in payloads:
+                s.put(f"hiermap/ugv1/{suffix}", payload, encoding=encoding)
+        wait_done(system)
+        from services.observe import collect_status
+
+        status = collect_status(s, "hiermap", 2.0)
+        rejected = {k.split("/")[1]: sum(e["diag"].rejected.values()) for k, e in status.items() if e["diag"]}
+        assert rejected["segmentation"] >= 6  # every bad frame
+        assert rejected["eigenspace"] >= 6 + 2  # bad frames and bad labels
+        assert rejected["bayes"] >= 2 + 2 + 2  # bad labels, eigenframes, models
+        assert rejected["recorder"] >= 8
+        assert all(e["alive"] for k, e in status.items() if k != "ugv1/uav")
+    assert diff_outputs(ref, recorded_messages(str(out))) == []
+
+
+def ref_frame(seq: int) -> dict:
+    from schemas import messages as m
+    from schemas.recording import read_frames
+
+    f = list(read_frames(REC))[seq]
+    return m.Frame.from_core(f).model_dump()
+
+
+def nan_payload(payload: bytes) -> bytes:
+    """The frame's odom_delta array (3 float64) with a NaN: find it by its bytes and overwrite."""
+    from schemas import codec
+    from schemas import messages as m
+
+    frame = codec.decode(payload, m.Frame)
+    raw = frame.odom_delta.tobytes()
+    i = payload.rindex(raw)
+    return payload[:i] + np.array([np.nan, 0, 0]).tobytes() + payload[i + len(raw) :]
