@@ -15,8 +15,9 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
+from schemas.checks import check_arrays, check_scalar
 from schemas.errors import MessageError
-from schemas.fields import MessageSpec, build_spec, check_arrays, check_scalar
+from schemas.fields import MessageSpec, build_spec
 
 
 class WireMessage(BaseModel):

@@ -25,8 +25,9 @@ import numpy as np
 from pydantic_core import from_json, to_json
 
 from schemas.base import WireMessage
+from schemas.checks import check_arrays, check_scalar
 from schemas.errors import DecodeError, MessageError
-from schemas.fields import Arr, check_arrays, check_scalar
+from schemas.fields import Arr
 from schemas.messages import BY_SCHEMA_ID
 
 MAGIC = b"HMW1"
