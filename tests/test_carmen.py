@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hiermap.errors import InputError
+from hiermap.errors import ConfigError, InputError
 from hiermap.importers import CarmenFormatError, OdomNoise, read_carmen
 from hiermap.importers.se2 import dead_reckon
 
@@ -248,5 +248,7 @@ def test_stamps_repaired_or_synthesized() -> None:
 def test_log_without_scans_is_an_input_error(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="no FLASER / ROBOTLASER1 lines"):
         read_carmen(_write(tmp_path, "# only a comment\nODOM 0 0 0 0 0 0 1 h 1\n"))
-    with pytest.raises(InputError, match="limit=0"):
+    with pytest.raises(ConfigError, match="limit=0"):
         read_carmen(_write(tmp_path, GOOD), limit=0)
+    with pytest.raises(ConfigError, match="laser='side'"):
+        read_carmen(_write(tmp_path, GOOD), laser="side")

@@ -7,8 +7,8 @@ The importers are pure: they read a file and return frames plus statistics. Writ
 recording is the CLI's job (`hiermap import carmen`).
 """
 
-from hiermap.importers.carmen import CarmenLog, read_carmen
+from hiermap.importers.carmen import CarmenImportConfig, CarmenLog, read_carmen
 from hiermap.importers.carmen_messages import CarmenFormatError
 from hiermap.importers.odometry_noise import OdomNoise
 
-__all__ = ["CarmenFormatError", "CarmenLog", "OdomNoise", "read_carmen"]
+__all__ = ["CarmenFormatError", "CarmenImportConfig", "CarmenLog", "OdomNoise", "read_carmen"]

@@ -13,8 +13,9 @@ is read from CARMEN logs, plain or gzipped. Two layouts are recognised automatic
   odometry fields; no reference pose.
 
 `synth_odometry=True` replaces the increments by seeded noisy copies of the corrected ones
-(`odometry_noise`), for logs whose odometry is unusable (orebro). Geometry, max range and time
-stamps: `carmen_scan_config`. Full description: docs/importers.md.
+(`odometry_noise`), for logs whose odometry is unusable (orebro). Odometry: `carmen_odometry`;
+geometry, max range and time stamps: `carmen_scan_config`; options: `CarmenImportConfig`.
+Full description: docs/importers.md.
 """
 
 from __future__ import annotations
@@ -24,10 +25,13 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from hiermap.errors import InputError
+from hiermap.errors import ConfigError, InputError
+from hiermap.importers import carmen_odometry as odometry
 from hiermap.importers import carmen_scan_config as scan_config
 from hiermap.importers.carmen_file import read_records
 from hiermap.importers.carmen_messages import (
@@ -39,13 +43,24 @@ from hiermap.importers.carmen_messages import (
     ParamRecord,
 )
 from hiermap.importers.odometry_noise import OdomNoise, add_odometry_noise
-from hiermap.importers.se2 import relative_pose
 from hiermap.types import Frame
 
 log = logging.getLogger(__name__)
 
-RESET_TOLERANCE = 1e-4
-"""|ODOM − scan pose| (m and rad) under which an ODOM right after a scan counts as a reset."""
+
+class CarmenImportConfig(BaseModel):
+    """Options of the CARMEN importer (defaults import a Radish corrected log as it is)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    synth_odometry: bool = Field(False, description="noisy corrected increments, not the log's odometry")
+    seed: int = Field(0, ge=0, description="seed of the synthesized-odometry noise")
+    skip_bad: bool = Field(False, description="skip and list malformed lines instead of failing")
+    odom_noise: OdomNoise = Field(default_factory=OdomNoise)
+    limit: int | None = Field(None, ge=1, description="keep only the first N scans")
+    laser: Literal["front", "rear"] = "front"
+    max_range_m: float | None = Field(None, gt=0.0, description="override the log's maximum range")
+    synth_period_s: float = Field(1.0, gt=0.0, description="frame spacing when the log's stamps are unusable")
 
 
 @dataclass(frozen=True)
@@ -57,6 +72,7 @@ class CarmenLog:
     lines_read: int
     laser_lines: int  # lines of the laser kind that became frames (before --limit)
     laser_kind: str
+    config: CarmenImportConfig
     odom_lines: int
     layout: str  # "radish-corrected" | "raw"
     odometry_source: str  # "odom-chain" | "laser-odometry" | "synthesized"
@@ -117,8 +133,13 @@ def _clean_ranges(scans: list[np.ndarray]) -> tuple[list[np.ndarray], int]:
     return out, zeroed
 
 
-def _is_reset(odom: OdomRecord, scan: LaserRecord) -> bool:
-    return bool(np.all(np.abs(odom.pose - scan.robot_pose) <= RESET_TOLERANCE))
+def _config(**options: object) -> CarmenImportConfig:
+    try:
+        return CarmenImportConfig(**options)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        name = ".".join(str(p) for p in err["loc"])
+        raise ConfigError(f"CARMEN import option {name}={err.get('input')!r}: {err['msg']}") from None
 
 
 def read_carmen(
@@ -132,78 +153,66 @@ def read_carmen(
     laser: str = "front",
     max_range_m: float | None = None,
     synth_period_s: float = 1.0,
+    config: CarmenImportConfig | None = None,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> CarmenLog:
     """Read a CARMEN log (plain or .gz) into frames `seq = 0..n−1` in scan order.
 
-    laser: "front" (FLASER / ROBOTLASER1) or "rear" (RLASER / ROBOTLASER2). limit: keep the first
-    N scans. max_range_m: override the log's maximum range (m). synth_period_s: frame spacing when
-    the log's stamps are unusable. on_progress(bytes_done, bytes_total) is called while reading.
-    Raises InputError (CarmenFormatError for a bad line, with its line number).
+    The options are the fields of `CarmenImportConfig` (or pass `config=` instead). laser: "front"
+    (FLASER / ROBOTLASER1) or "rear" (RLASER / ROBOTLASER2). limit: keep the first N scans.
+    max_range_m: override the log's maximum range (m). synth_period_s: frame spacing when the log's
+    stamps are unusable. on_progress(bytes_done, bytes_total) is called while reading.
+    Raises InputError (CarmenFormatError for a bad line, with its line number), ConfigError.
     """
+    cfg = config or _config(
+        synth_odometry=synth_odometry, seed=seed, skip_bad=skip_bad, odom_noise=odom_noise or OdomNoise(),
+        limit=limit, laser=laser, max_range_m=max_range_m, synth_period_s=synth_period_s,
+    )
     path = Path(path)
-    if laser not in ("front", "rear"):
-        raise InputError(f"laser={laser!r}: use 'front' or 'rear'")
-    if limit is not None and limit < 1:
-        raise InputError(f"limit={limit}: must be a positive number of scans")
     if not path.is_file():
         raise InputError(f"{path}: no such log file")
-    records, lines_read, skipped, ignored = read_records(path, skip_bad, on_progress)
+    records, lines_read, skipped, ignored = read_records(path, cfg.skip_bad, on_progress)
     params = {r.name: r.value for r in records if isinstance(r, ParamRecord)}
-    scans, kind = _select_scans(records, laser, str(path), skip_bad, skipped)
+    scans, kind = _select_scans(records, cfg.laser, str(path), cfg.skip_bad, skipped)
     if not scans:
-        raise InputError(f"{path}: no {' / '.join(LASER_FRONT if laser == 'front' else LASER_REAR)} lines")
+        kinds = " / ".join(LASER_FRONT if cfg.laser == "front" else LASER_REAR)
+        raise InputError(f"{path}: no {kinds} lines")
     laser_lines = len(scans)
-    resets = sum(
-        1 for i in range(1, len(scans)) if scans[i][1] and _is_reset(scans[i][1][0], scans[i - 1][0])
-    )
-    corrected = len(scans) >= 2 and resets >= 0.9 * (len(scans) - 1)  # judged on the whole log
-    scans = scans[:limit] if limit else scans
+    corrected = odometry.is_corrected_layout(scans)  # judged on the whole log, even with a limit
+    scans = scans[: cfg.limit] if cfg.limit else scans
     lasers = [s for s, _ in scans]
-    n = len(lasers)
-    deltas = np.zeros((n, 3), np.float64)
-    no_odom = 0
-    for i in range(1, n):
-        if corrected:
-            chain = scans[i][1]
-            if len(chain) >= 2:
-                deltas[i] = relative_pose(chain[0].pose, chain[-1].pose)
-            else:
-                no_odom += 1
-        else:
-            deltas[i] = relative_pose(lasers[i - 1].robot_pose, lasers[i].robot_pose)
+    deltas, no_odom = odometry.raw_increments(scans, corrected)
     source = "odom-chain" if corrected else "laser-odometry"
-    if synth_odometry:
+    if cfg.synth_odometry:
         if not corrected:
             raise InputError(
                 f"{path}: synth_odometry needs corrected poses (the Radish corrected layout: an ODOM "
                 "reset after each scan), and this log is raw; import it without --synth-odometry"
             )
-        truth = np.array([relative_pose(lasers[i - 1].robot_pose, lasers[i].robot_pose) if i else np.zeros(3)
-                          for i in range(n)])
-        deltas = add_odometry_noise(truth, odom_noise or OdomNoise(), seed)
+        deltas = add_odometry_noise(odometry.pose_increments(scans), cfg.odom_noise, cfg.seed)
         source = "synthesized"
-    elif corrected and no_odom > 0.5 * max(n - 1, 1):
+    elif corrected and no_odom > 0.5 * max(len(scans) - 1, 1):
         raise InputError(
-            f"{path}: no usable raw odometry: {no_odom} of {n - 1} scan intervals have no ODOM increment "
-            "after the reset line; import with synth_odometry=True (CLI --synth-odometry) to add seeded "
-            "noise to the corrected increments instead"
+            f"{path}: no usable raw odometry: {no_odom} of {len(scans) - 1} scan intervals have no ODOM "
+            "increment after the reset line; import with synth_odometry=True (CLI --synth-odometry) to "
+            "add seeded noise to the corrected increments instead"
         )
 
-    side_max = lasers[0].max_range_m
-    all_ranges = np.concatenate([s.ranges_m for s in lasers])
-    max_range, max_range_source = (
-        (float(max_range_m), "caller") if max_range_m is not None
-        else scan_config.choose_max_range(all_ranges, laser, params, side_max)
-    )
+    if cfg.max_range_m is not None:
+        max_range, max_range_source = cfg.max_range_m, "caller"
+    else:
+        all_ranges = np.concatenate([s.ranges_m for s in lasers])
+        max_range, max_range_source = scan_config.choose_max_range(
+            all_ranges, cfg.laser, params, lasers[0].max_range_m
+        )
     if lasers[0].start_angle_rad is not None:
         angle_min, angle_inc, angle_source = lasers[0].start_angle_rad, lasers[0].angle_increment_rad, kind
     else:
         angle_min, angle_inc, angle_source = scan_config.old_format_angles(
-            lasers[0].ranges_m.shape[0], laser, params
+            lasers[0].ranges_m.shape[0], cfg.laser, params
         )
     stamps, stamps_source, repaired = scan_config.choose_stamps(
-        np.array([s.stamp_s for s in lasers]), synth_period_s
+        np.array([s.stamp_s for s in lasers]), cfg.synth_period_s
     )
     ranges, zeroed = _clean_ranges([s.ranges_m for s in lasers])
     frames = [
@@ -213,16 +222,17 @@ def read_carmen(
             ranges_m=ranges[i],
             angle_min_rad=float(s.start_angle_rad if s.start_angle_rad is not None else angle_min),
             angle_increment_rad=float(s.angle_increment_rad or angle_inc),
-            max_range_m=float(s.max_range_m if max_range_m is None and s.max_range_m else max_range),
+            max_range_m=float(s.max_range_m if cfg.max_range_m is None and s.max_range_m else max_range),
             odom_delta=deltas[i].copy(),
             gt_pose=s.robot_pose.copy() if corrected else None,
         )
         for i, s in enumerate(lasers)
     ]
-    log.info("%s: %d frames (%s layout, odometry %s)", path, n, "corrected" if corrected else "raw", source)
+    log.info("%s: %d frames (%s layout, odometry %s)", path, len(frames), "corrected" if corrected else "raw",
+             source)
     return CarmenLog(
         frames=frames, source=str(path), lines_read=lines_read, laser_lines=laser_lines, laser_kind=kind,
-        odom_lines=sum(1 for r in records if isinstance(r, OdomRecord)),
+        config=cfg, odom_lines=sum(1 for r in records if isinstance(r, OdomRecord)),
         layout="radish-corrected" if corrected else "raw", odometry_source=source,
         steps_without_odometry=no_odom, beams_zeroed=zeroed,
         stamps_source=stamps_source, stamps_repaired=repaired,

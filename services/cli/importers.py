@@ -68,8 +68,6 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
           hiermap import carmen orebro-corrected.log.gz -o orebro.mcap --synth-odometry --seed 1
         """
-        import json
-
         import numpy as np
         from rich.console import Console
         from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn
@@ -86,13 +84,11 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                 laser=laser, max_range_m=max_range,
                 on_progress=lambda done, total: progress.update(task, completed=done, total=total),
             )
-            options = {"synth_odometry": synth_odometry, "seed": seed, "skip_bad": skip_bad, "limit": limit,
-                       "laser": laser, "max_range_m": max_range}
             metadata = {
                 "source_file": log.name,
                 "source_sha256": _sha256(log),
                 "importer": "hiermap.importers.carmen.read_carmen",
-                "importer_options": json.dumps(options, sort_keys=True),
+                "importer_options": imported.config.model_dump_json(),
                 "layout": imported.layout,
                 "odometry_source": imported.odometry_source,
                 "stamps_source": imported.stamps_source,
