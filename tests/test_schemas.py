@@ -550,3 +550,39 @@ def test_header_floats_round_trip_bit_exact() -> None:
         back = codec.decode(codec.encode(msg), m.Frame)
         assert struct.pack("<d", back.angle_min_rad) == struct.pack("<d", v)
         assert struct.pack("<d", back.stamp_s) == struct.pack("<d", abs(v))
+
+
+def test_wire_only_conversions() -> None:
+    pts = np.array([[0.5, -1.25], [3.0, 4.0]])
+    cloud = m.SubmapCloud.from_core(pts, submap_id=7, vehicle="ugv2", seq=9, version=3)
+    back = codec.decode(codec.encode(cloud), m.SubmapCloud)
+    assert back.to_core().dtype == np.float32 and back.to_core().tolist() == pts.tolist()
+    assert (back.vehicle, back.submap_id, back.seq, back.version) == ("ugv2", 7, 9, 3)
+    belief = core_examples()["Belief"]
+    reply = m.NodeQueryReply.from_core(belief, vehicle="ugv3", stamp_s=4.5)
+    assert (reply.vehicle, reply.seq, reply.node_id, reply.submap_id, reply.prob, reply.relocalized) == (
+        "ugv3",
+        belief.seq,
+        belief.node_id,
+        belief.submap_id,
+        belief.prob,
+        belief.relocalized,
+    )
+
+
+def test_jpeg_image_decodes_close_to_the_original() -> None:
+    yy, xx = np.mgrid[0:64, 0:80]
+    pixels = np.stack([xx * 3, yy * 4, (xx + yy) * 2], axis=-1).astype(np.uint8)  # smooth: JPEG-friendly
+    img = core.GeoImage(pixels=pixels, origin_xy_m=np.array([1.0, 2.0]), m_per_px=0.5)
+    msg = m.GeoImage.from_core(img, format="jpeg")
+    assert msg.data[:3] == b"\xff\xd8\xff"
+    back = codec.decode(codec.encode(msg), m.GeoImage).to_core()
+    assert back.pixels.shape == pixels.shape
+    assert np.abs(back.pixels.astype(int) - pixels.astype(int)).mean() < 3.0  # RGB order kept, lossy
+
+
+def test_image_pixels_must_be_uint8() -> None:
+    with pytest.raises(MessageError, match="GeoImage.pixels"):
+        m.GeoImage.from_core(
+            core.GeoImage(pixels=np.zeros((4, 4), np.float32), origin_xy_m=np.zeros(2), m_per_px=1)
+        )
