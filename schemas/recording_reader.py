@@ -180,8 +180,9 @@ def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
 
 
 def recording_info(path: str | Path) -> dict[str, Any]:
-    """Summary of a recording: frames, beams, has_ground_truth, has_image, duration_s, vehicles,
-    channels {topic: {count, schema, encoding}}, start_s, end_s, metadata."""
+    """Summary of a recording: frames (all vehicles), frames_by_vehicle, beams (an int, or the sorted
+    list when frames differ), has_ground_truth, has_image, images, duration_s, start_s, end_s,
+    vehicles, messages, channels {topic: {count, schema, encoding}}, metadata {name: {k: v}}."""
     rec = _Open(path)
     try:
         summary = rec.summary
@@ -197,8 +198,10 @@ def recording_info(path: str | Path) -> dict[str, Any]:
             }
         by_vehicle = _frame_topics(rec)
         frames, beams, has_gt = 0, set(), False
+        per_vehicle = dict.fromkeys(sorted(by_vehicle), 0)
         for _t, _lt, m in _iter_typed(rec, list(by_vehicle.values()), log_time_order=False):
             frames += 1
+            per_vehicle[m.vehicle] = per_vehicle.get(m.vehicle, 0) + 1
             beams.add(int(m.ranges_m.shape[0]))
             has_gt = has_gt or m.gt_pose is not None
         metadata = {m.name: dict(m.metadata) for m in rec.reader.iter_metadata()}
@@ -212,6 +215,7 @@ def recording_info(path: str | Path) -> dict[str, Any]:
     return {
         "path": str(rec.path),
         "frames": frames,
+        "frames_by_vehicle": per_vehicle,
         "beams": min(beams) if len(beams) == 1 else sorted(beams),
         "has_ground_truth": has_gt,
         "has_image": images > 0,

@@ -129,6 +129,7 @@ def test_read_messages_filters_by_key_pattern(tmp_path: Path) -> None:
         for f in synthetic_frames(3):
             rec.write_frame(f)
             rec.write_frame(f, vehicle="ugv2")
+    assert recording_info(path)["frames_by_vehicle"] == {"ugv1": 3, "ugv2": 3}
     got = list(read_messages(path, keys=["hiermap/ugv2/*"]))
     assert [(k, m.vehicle, m.seq) for k, _, m in got] == [("hiermap/ugv2/frame", "ugv2", i) for i in range(3)]
     assert got[1][1] == pytest.approx(100.0 + 1 / 7.0)

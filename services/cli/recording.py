@@ -84,7 +84,10 @@ def _print_info(summary: dict) -> None:
     lines = [
         ("frames", f"{summary['frames']:,}"),
         ("beams", str(beams) if isinstance(beams, int) else ", ".join(map(str, beams)) or "-"),
-        ("vehicles", ", ".join(summary["vehicles"]) or "-"),
+        (
+            "vehicles",
+            ", ".join(f"{v} ({n:,} frames)" for v, n in summary["frames_by_vehicle"].items()) or "-",
+        ),
         ("duration", f"{summary['duration_s']:.3f} s ({summary['start_s']:.3f} .. {summary['end_s']:.3f})"),
         ("ground truth", "yes" if summary["has_ground_truth"] else "no"),
         ("UAV images", str(summary["images"]) if summary["has_image"] else "no"),
