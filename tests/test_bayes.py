@@ -1,0 +1,138 @@
+"""Topological Bayes filter (thesis §3.5): banded motion = dense, normalisation, loop detection, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.special import ndtr
+
+from hiermap.bayes import BayesConfig, TopologicalFilter
+from hiermap.bayes.motion import banded_node_prediction, submap_shift_prediction
+from hiermap.benchmarks.synthetic import loop_frames
+from hiermap.observation import background_loglik, submap_loglik
+from hiermap.pipeline import run_batch
+from hiermap.segmentation import FrameRejected
+from hiermap.types import EigenFrame, EigenModel, Label
+
+
+def dense_prediction(p: np.ndarray, c: np.ndarray, end_m: float, delta: float, sigma: float) -> np.ndarray:
+    """Reference: full (n+1)x(n+1) transition matrix, no band (the O(N²) version)."""
+    n = len(p)
+    T = np.zeros((n + 1, n + 1))  # [nodes..., T0] x sources
+    for j in range(n):
+        target = c[j] + delta
+        beyond = 1.0 - ndtr((end_m - target) / sigma)
+        w = np.exp(-0.5 * ((c - target) / sigma) ** 2)
+        T[:n, j] = (1 - beyond) * w / w.sum()
+        T[n, j] = beyond
+    q = T @ np.append(p, 0.0)
+    return q
+
+
+@pytest.mark.parametrize("delta", [0.0, 4.0, 10.0, 27.0])
+def test_banded_transition_equals_dense(delta: float) -> None:
+    rng = np.random.default_rng(0)
+    c = np.cumsum(rng.uniform(3, 10, 12))
+    p = rng.random(12)
+    p /= p.sum()
+    got, left = banded_node_prediction(p, c, c[-1] + 3.0, delta, 3.0, band_sigmas=50.0)
+    ref = dense_prediction(p, c, c[-1] + 3.0, delta, 3.0)
+    np.testing.assert_allclose(got, ref[:-1], atol=1e-12)
+    assert left == pytest.approx(ref[-1], abs=1e-12)
+    assert got.sum() + left == pytest.approx(1.0)
+    # the default band (3σ) changes the result by less than the tail mass it drops
+    got3, left3 = banded_node_prediction(p, c, c[-1] + 3.0, delta, 3.0)
+    assert np.max(np.abs(got3 - got)) < 0.03 and got3.sum() + left3 == pytest.approx(1.0)
+
+
+def test_banded_cost_is_local() -> None:
+    n = 20000
+    c = np.arange(n) * 10.0 + 5.0
+    p = np.zeros(n)
+    p[[10, 5000, 19990]] = [0.2, 0.5, 0.3]
+    got, left = banded_node_prediction(p, c, n * 10.0, 10.0, 3.0)
+    assert got[11] > 0.9 * 0.2 and got[5001] > 0.9 * 0.5
+    assert np.count_nonzero(got) <= 9 and got.sum() + left == pytest.approx(1.0)
+
+
+def test_submap_shift_prediction_gamma() -> None:
+    p = np.array([0.5, 0.3, 0.2])
+    first_next = np.array([2, 2, -1])  # nodes 0,1 in submap A, node 2 in the last mapped submap
+    out, left = submap_shift_prediction(p, first_next, 0.8)
+    np.testing.assert_allclose(out, [0.1, 0.06, 0.04 + 0.8 * 0.8])
+    assert left == pytest.approx(0.16)
+
+
+def test_observation_models() -> None:
+    w = np.zeros(4)
+    means = np.array([[0.0, 0, 0, 0], [1.0, 0, 0, 0], [0.0, 0, 0, 0]])
+    spreads = np.array([4.0, 4.0, 40.0])
+    g = submap_loglik(w, means, spreads, "gaussian", 1e-6)
+    assert g[0] > g[1] and g[0] > g[2]  # normalised: a broad submap does not win by being broad
+    v = 1.0
+    assert g[0] == pytest.approx(-0.5 * 4 * np.log(2 * np.pi * v))
+    t = submap_loglik(w + 1.0, means, spreads, "thesis", 1e-6)
+    assert t[2] > t[0]  # eq 3.23 as printed favours broad submaps (the erratum)
+    assert t[0] == pytest.approx(-0.5 * 4.0 / 16.0)
+    assert background_loglik(w, np.ones(4), "gaussian", 1e-6, 0.0) == pytest.approx(-2 * np.log(2 * np.pi))
+
+
+def _label(seq: int, node: int, sub: int, tr: float, ns: bool, ss: bool) -> Label:
+    return Label(seq, sub, node, ss, ns, "", 0.0, 0.0, tr, np.zeros(3))
+
+
+def test_belief_normalized_every_frame_and_valid() -> None:
+    outs = run_batch(loop_frames(n_laps=2, n_beams=91, seed=5, length_m=40, width_m=24))
+    for o in outs:
+        b = o.belief
+        mass = b.p_unmapped + sum(x.prob for x in b.topk)
+        assert 0.0 <= b.p_unmapped <= 1.0 and mass <= 1.0 + 1e-9
+        assert 0.0 <= b.confidence <= 1.0 + 1e-9
+        assert b.hypothesis in ("none", "open", "confirmed", "rejected")
+        if b.relocalized:
+            assert b.node_id == b.topk[0].node_id and b.node_id < o.label.node_id
+    tf = TopologicalFilter()
+    for o in outs:
+        tf.step(o.label, o.eigenframe, o.model)
+    assert np.exp(tf._logp).sum() == pytest.approx(1.0, abs=1e-9)
+
+
+def test_loop_detected_on_synthetic_revisit() -> None:
+    """Three laps of the seeded ring world: laps 2-3 revisit lap 1 in the same direction."""
+    frames = loop_frames(n_laps=3, n_beams=181, seed=0)
+    outs = run_batch(frames)
+    n = len(frames)
+    lap = n // 3
+    node = np.array([o.label.node_id for o in outs])
+    xy = np.array([f.gt_pose[:2] for f in frames])
+
+    def correct(t: int, nid: int) -> bool:
+        m = np.flatnonzero(node == nid)
+        return len(m) > 0 and float(np.min(np.hypot(*(xy[m] - xy[t]).T))) <= 3.0
+
+    later = range(lap + 15, n)
+    hits = [outs[t].belief.relocalized and correct(t, outs[t].belief.node_id) for t in later]
+    assert np.mean(hits) > 0.5  # chance: about 1 of 18 nodes
+    confirmed = [e for o in outs for e in o.loop_events if e.kind == "confirmed" and e.seq > lap]
+    assert any(correct(e.seq, e.matched_node) for e in confirmed)
+    claims = [t for t in range(n) if outs[t].belief.relocalized and outs[t].belief.confidence >= 0.9]
+    assert len(claims) > 20
+    assert np.mean([t > lap and correct(t, outs[t].belief.node_id) for t in claims]) > 0.8
+
+
+def test_filter_rejects_bad_input_without_state_change() -> None:
+    tf = TopologicalFilter(BayesConfig())
+    w = np.zeros(40)
+    tf.step(_label(0, 0, 0, 0.0, True, True), EigenFrame(0, 0, w), None)
+    tf.step(_label(1, 0, 0, 1.0, False, False), EigenFrame(1, 0, w), None)
+    for lab, eig in [(_label(1, 0, 0, 1.0, False, False), EigenFrame(1, 0, w)),  # duplicate
+                     (_label(2, 0, 0, 2.0, False, False), EigenFrame(3, 0, w)),  # seq mismatch
+                     (_label(2, 5, 0, 2.0, True, False), EigenFrame(2, 0, w))]:  # node id jump
+        with pytest.raises(FrameRejected):
+            tf.step(lab, eig, None)
+    bad_model = EigenModel(1, 2, np.zeros(8), np.zeros((8, 3)), np.array([0]), np.zeros((1, 3)), np.ones(1),
+                           np.array([5]))
+    with pytest.raises(FrameRejected):
+        tf.step(_label(2, 0, 0, 2.0, False, False), EigenFrame(2, 0, w), bad_model)  # λ mismatch
+    b, _ = tf.step(_label(2, 0, 0, 2.0, False, False), EigenFrame(2, 0, w), None)
+    assert b.seq == 2 and b.p_unmapped == pytest.approx(1.0)
