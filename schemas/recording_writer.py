@@ -5,11 +5,13 @@ The file layout is described in `schemas.recording` and docs/wire.md.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
+import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, TypeVar
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -71,6 +73,20 @@ def _to_strict_json(topic: str, payload: dict) -> bytes:
     return data
 
 
+F = TypeVar("F", bound=Callable[..., None])
+
+
+def _locked(method: F) -> F:
+    """Serialize calls: a recorder may write from several subscriber threads."""
+
+    @functools.wraps(method)
+    def wrapper(self: RecordingWriter, *args: Any, **kwargs: Any) -> None:
+        with self._lock:
+            method(self, *args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
 class RecordingWriter:
     """Write frames, UAV images, typed messages and Foxglove visuals into one MCAP file.
 
@@ -119,6 +135,7 @@ class RecordingWriter:
         self._dead_reckoned: dict[str, np.ndarray] = {}
         self._image_seq: dict[str, int] = {}
         self._closed = False
+        self._lock = threading.RLock()
 
     # --- context manager -----------------------------------------------------------------------
     def __enter__(self) -> RecordingWriter:
@@ -127,6 +144,7 @@ class RecordingWriter:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    @_locked
     def close(self) -> None:
         """Write the summary and indexes and close the file (idempotent)."""
         if self._closed:
@@ -165,6 +183,7 @@ class RecordingWriter:
         return channel_id
 
     # --- typed messages ------------------------------------------------------------------------
+    @_locked
     def write_message(self, key: str, msg: WireMessage, stamp_s: float) -> None:
         """Record any typed message on the channel named by its key (channel created on first use)."""
         if not isinstance(msg, WireMessage) or not type(msg).SCHEMA:
@@ -188,6 +207,7 @@ class RecordingWriter:
         )
         self._writer.add_message(channel_id, log_time, encode(msg), log_time, msg.seq % 2**32)
 
+    @_locked
     def write_frame(self, frame: core.Frame, *, vehicle: str | None = None) -> None:
         """Record a frame on `<prefix>/<vehicle>/frame` (+ Foxglove scan, odometry and ground truth)."""
         v = vehicle or self.vehicle
@@ -232,6 +252,7 @@ class RecordingWriter:
                 frame.stamp_s,
             )
 
+    @_locked
     def write_image(self, image: core.GeoImage, *, uav: str = "uav1", stamp_s: float = 0.0) -> None:
         """Record a georeferenced image on `<prefix>/uav/<uav>/image` (PNG) + Foxglove CompressedImage."""
         seq = self._image_seq.get(uav, 0)
@@ -255,6 +276,7 @@ class RecordingWriter:
                 stamp_s,
             )
 
+    @_locked
     def write_foxglove(self, topic: str, schema_name: str, payload: dict, stamp_s: float) -> None:
         """Record a JSON Foxglove message (`foxglove.SceneUpdate`, `foxglove.FrameTransform`, ...)."""
         schema = fg.schema_for(schema_name)

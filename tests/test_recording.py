@@ -300,3 +300,24 @@ def test_random_corruption_gives_recording_error_or_the_exact_frames(
         for a, b in zip(expected, got, strict=True):
             assert_frames_equal(a, b)
     assert errors > 40  # most flips land in CRC-checked chunk data
+
+
+def test_writer_is_safe_across_threads(tmp_path: Path) -> None:
+    """A recorder writes from several subscriber threads: every message lands, the file is valid."""
+    import threading
+
+    path = tmp_path / "threads.mcap"
+    frames = synthetic_frames(40, beams=90)
+    with RecordingWriter(path) as rec:
+        threads = [
+            threading.Thread(target=lambda v=v: [rec.write_frame(f, vehicle=v) for f in frames])
+            for v in ("ugv1", "ugv2", "ugv3")
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=60)
+    info = recording_info(path)
+    assert info["frames_by_vehicle"] == {"ugv1": 40, "ugv2": 40, "ugv3": 40}
+    for v in ("ugv1", "ugv2", "ugv3"):
+        assert [f.seq for f in read_frames(path, vehicle=v)] == list(range(40))
