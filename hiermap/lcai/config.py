@@ -27,6 +27,11 @@ class ConfigurationConfig(BaseModel):
     var_floor_theta_rad2: float = Field(3e-4, gt=0, description="floor of the heading variance (rad²)")
     max_points_per_submap: int = Field(400, ge=8, description="subsample each submap cloud to this")
     min_range_m: float = Field(0.1, ge=0)
+    max_point_range_m: float = Field(
+        8.0,
+        gt=0,
+        description="keep beams up to this range: the structure next to the path, which the image shows",
+    )
     seed: int = 0
 
 
@@ -39,6 +44,10 @@ class LcaiConfig(BaseModel):
     sigma_px: float = Field(1.5, gt=0, description="σ_p of the Gaussian match residual, pixels (eq 4.34)")
     outlier_ratio: float = Field(0.2, gt=0, lt=1, description="ε of eq 4.34: uniform outlier share")
     n_points: int = Field(48, ge=4, description="N_p pixels sampled per submap (eq 4.36)")
+    start_sigma_m: float = Field(
+        1.0, ge=0, description="prior on L(0) around the known start, metres (0 = free L(0), as the thesis)"
+    )
+    start_sigma_rad: float = Field(0.05, gt=0, description="heading part of the L(0) prior")
     loop_weight: float = Field(1.0, ge=0, description="w of the loop penalty C (eq 4.28)")
     loop_sigma_m: float = Field(0.5, gt=0, description="translational scale of the loop penalty")
     loop_sigma_rad: float = Field(0.05, gt=0, description="rotational scale of the loop penalty")
@@ -51,8 +60,10 @@ class LcaiConfig(BaseModel):
     min_coverage: float = Field(
         0.5, ge=0, le=1, description="least share of points that must fall in the image"
     )
-    edge_method: Literal["canny", "gradient"] = Field("canny", description="edge map: Canny or |∇I|² (4.39)")
-    blur_px: float = Field(1.0, ge=0, description="Gaussian blur of the image before edge detection")
+    edge_method: Literal["canny", "gradient"] = Field(
+        "gradient", description="edge map: Canny or |∇I|² (4.39)"
+    )
+    blur_px: float = Field(3.0, ge=0, description="Gaussian blur of the image before edge detection")
     # genetic algorithm
     population: int = Field(150, ge=4)
     generations: int = Field(350, ge=1)

@@ -28,11 +28,12 @@ def dead_reckon(frames: Sequence[Frame], start_pose: np.ndarray | None = None) -
     return poses
 
 
-def scan_points(frame: Frame, min_range_m: float = 0.1) -> np.ndarray:
-    """Valid beams of a scan as body-frame points (k, 2), metres (max-range and NaN beams dropped)."""
+def scan_points(frame: Frame, min_range_m: float = 0.1, max_point_range_m: float = np.inf) -> np.ndarray:
+    """Valid beams of a scan as body-frame points (k, 2), metres (max-range, NaN and beams beyond
+    `max_point_range_m` dropped)."""
     r = np.asarray(frame.ranges_m, dtype=float)
     ang = frame.angle_min_rad + frame.angle_increment_rad * np.arange(r.shape[0])
-    ok = np.isfinite(r) & (r > min_range_m) & (r < 0.999 * frame.max_range_m)
+    ok = np.isfinite(r) & (r > min_range_m) & (r < 0.999 * frame.max_range_m) & (r <= max_point_range_m)
     return np.stack([r[ok] * np.cos(ang[ok]), r[ok] * np.sin(ang[ok])], axis=1)
 
 
@@ -88,7 +89,7 @@ def build_configuration(
     for k, (a, b) in enumerate(zip(starts, ends, strict=True)):
         pts = []
         for i in range(a, b):
-            p = scan_points(frames[i], cfg.min_range_m)
+            p = scan_points(frames[i], cfg.min_range_m, cfg.max_point_range_m)
             if p.size:
                 pts.append(transform_points(relative(origins[k], poses_all[i]), p))
         cloud = np.concatenate(pts, axis=0) if pts else np.zeros((0, 2))

@@ -10,6 +10,8 @@
 * C = w Σ_loops ‖(⊖L(i) ⊕ L(j)) − z_ij‖²_Σ: every confirmed loop pair (i, j) asks the relative pose
   of the two submap origins to equal the relation z_ij the loop implies (eq 4.28 generalized; with
   z = 0 it is the thesis's "submap m coincides with submap 1"). Σ = diag(σ_l², σ_l², σ_r²).
+  **Decision:** C also holds an optional prior on L(0) around the known start (the pose-graph peers
+  have the same prior); `start_sigma_m = 0` leaves L(0) free as in the thesis.
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ class EnergyModel:
     loop_idx: np.ndarray
     loop_rel: np.ndarray
     loop_info: np.ndarray
+    start_pose: np.ndarray | None = None
+    start_info: np.ndarray | None = None
 
     def external(self, poses: np.ndarray, exact: bool = True) -> np.ndarray:
         """E_ext for poses (..., n, 3) -> (...). exact: bilinear cost, else nearest pixel (GA)."""
@@ -80,15 +84,28 @@ class EnergyModel:
         d[..., 2] = wrap_angle(d[..., 2])
         return np.sum(d * d * self.loop_info, axis=(-1, -2))
 
+    def start(self, poses: np.ndarray) -> np.ndarray:
+        """Prior on L(0) around the known start (part of C; zero when no start prior is set)."""
+        if self.start_pose is None or self.start_info is None:
+            return np.zeros(poses.shape[:-2])
+        d = poses[..., 0, :] - self.start_pose
+        d[..., 2] = wrap_angle(d[..., 2])
+        return np.sum(d * d * self.start_info, axis=-1)
+
     def total(self, poses: np.ndarray, exact: bool = True) -> np.ndarray:
         """E = E_ext + ε·E_M + C for poses (..., n, 3) -> (...)."""
-        return self.external(poses, exact) + self.epsilon * self.mapping(poses) + self.loop(poses)
+        return (
+            self.external(poses, exact)
+            + self.epsilon * self.mapping(poses)
+            + self.loop(poses)
+            + self.start(poses)
+        )
 
     def parts(self, poses: np.ndarray) -> dict[str, float]:
         """The three terms and the total for one configuration (n, 3)."""
         e_ext = float(self.external(poses))
         e_m = float(self.mapping(poses))
-        c = float(self.loop(poses))
+        c = float(self.loop(poses) + self.start(poses))
         return {"E": e_ext + self.epsilon * e_m + c, "E_ext": e_ext, "E_M": e_m, "C": c}
 
 

@@ -167,6 +167,11 @@ def build_model(
         loop_info=cfg.loop_weight
         / np.array([cfg.loop_sigma_m**2, cfg.loop_sigma_m**2, cfg.loop_sigma_rad**2]),
     )
+    if cfg.start_sigma_m > 0:
+        model.start_pose = poses0[0].copy()
+        model.start_info = 1.0 / np.array(
+            [cfg.start_sigma_m**2, cfg.start_sigma_m**2, cfg.start_sigma_rad**2]
+        )
     return model, f, dist
 
 

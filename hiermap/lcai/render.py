@@ -84,3 +84,22 @@ def degrade(
         image.rotation_rad,
         source=f"{image.source}+degraded",
     )
+
+
+def render_reference(frames, m_per_px: float = 0.1, max_range_m: float = 20.0, min_hits: int = 2) -> GeoImage:
+    """Top-view image of a run's reference map: every scan rendered at its gt_pose (frames with a
+    gt_pose), occupied cells dark. The stand-in UAV image for real logs whose map PNG has no
+    georeference (the Radish `*-corrected.png`)."""
+    from hiermap.lcai.configuration import scan_points
+    from hiermap.lcai.poses import transform_points
+
+    pts = [
+        transform_points(np.asarray(f.gt_pose, float), scan_points(f, 0.1, max_range_m))
+        for f in frames
+        if f.gt_pose is not None
+    ]
+    if not pts:
+        raise LcaiError("render_reference: no frame has a gt_pose; the reference map needs ground truth")
+    return render_points(
+        np.concatenate(pts), m_per_px, margin_m=2.0, min_hits=min_hits, source="rendered-gt-scans"
+    )

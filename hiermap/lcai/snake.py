@@ -15,8 +15,9 @@ Each iteration moves every submap by the balance of two forces (eq 4.38):
 oscillates. We take the semi-implicit step of Kass et al.'s snakes: solve
 (K + 2εA + 2A_C) δ = Σ J_jᵀF_j/σ² + 2ε(B − A·L) + (loop term), K = Σ J_jᵀJ_j/σ² (the image's
 Gauss–Newton stiffness), so a balanced configuration (δ = 0) is exactly where the forces cancel.
-A step that raises E = E_ext + ε·E_M + C is halved (up to 4 times); the iteration stops at balance
-(no submap moves more than `snake_tol_px`) or after `snake_iterations`.
+A step that would raise E = E_ext + ε·E_M + C is rejected and the external step length is halved
+(the forces balance within it); the iteration stops at balance (no submap moves more than
+`snake_tol_px`, or the step has shrunk below it) or after `snake_iterations`.
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ class Snake:
         mag = np.linalg.norm(field_px, axis=-1)
         self.kappa = 1e-3 * float(mag.max()) + 1e-12
 
-    def _step(self, poses: np.ndarray) -> np.ndarray:
+    def _step(self, poses: np.ndarray, step: float = 1.0) -> np.ndarray:
         cfg, img = self.cfg, self.model.image
         n = poses.shape[0]
         m = img.m_per_px
@@ -93,7 +94,7 @@ class Snake:
         q = transform_points(poses, self.points)  # (n, K, 2) world
         V = bilinear(self.field, world_to_pixel(img, q), outside=0.0)  # (n, K, 2) pixel axes
         Vh = V / np.sqrt(np.sum(V * V, axis=-1, keepdims=True) + self.kappa**2)
-        F = pixel_dir_to_world(img, Vh) * (cfg.snake_step_px * m) * self.mask[..., None]
+        F = pixel_dir_to_world(img, Vh) * (step * cfg.snake_step_px * m) * self.mask[..., None]
         rq = q - poses[:, None, :2]
         perp = np.stack([-rq[..., 1], rq[..., 0]], axis=-1)
         w = self.mask / sigma2
@@ -125,6 +126,11 @@ class Snake:
             r[:, 2] = wrap_angle(r[:, 2])
             W = np.broadcast_to(np.diag(self.model.loop_info), (li.shape[0], 3, 3))
             _accumulate(H, g, li[:, 0], li[:, 1], r, Ja, Jb, W, 2.0)
+        if self.model.start_pose is not None and self.model.start_info is not None:
+            d0 = poses[0] - self.model.start_pose
+            d0[2] = wrap_angle(d0[2])
+            H[0, 0] += 2.0 * np.diag(self.model.start_info)
+            g[0] += 2.0 * self.model.start_info * d0
         A = sp.csr_matrix(H.transpose(0, 2, 1, 3).reshape(3 * n, 3 * n))
         rhs = f.reshape(-1) - g.reshape(-1)
         return np.asarray(spsolve(A.tocsc(), rhs)).reshape(n, 3)
@@ -135,27 +141,24 @@ class Snake:
         E = float(self.model.total(poses))
         energies = [E]
         tol_m = cfg.snake_tol_px * self.model.image.m_per_px
+        rad = np.sqrt(
+            np.sum(np.sum(self.points**2, -1) * self.mask, 1) / np.maximum(self.mask.sum(1), 1) + 1.0
+        )
+        step = 1.0
         it = 0
-        for it in range(1, cfg.snake_iterations + 1):
-            delta = self._step(poses)
-            accepted = False
-            for _ in range(5):
-                trial = poses + delta
-                trial[:, 2] = wrap_angle(trial[:, 2])
-                Et = float(self.model.total(trial))
-                if np.isfinite(Et) and Et <= E:
-                    accepted = True
-                    break
-                delta = delta * 0.5
-            if not accepted:
-                log.info("snake: balance after %d iterations (no descending step)", it - 1)
-                it -= 1
-                break
-            poses, E = trial, Et
-            energies.append(E)
-            rad = np.sqrt(np.mean(np.sum(self.points**2, -1), axis=1) + 1.0)
-            move = np.max(np.hypot(delta[:, 0], delta[:, 1]) + np.abs(delta[:, 2]) * rad)
-            if move < tol_m:
-                log.info("snake: balance after %d iterations", it)
+        while it < cfg.snake_iterations:
+            it += 1
+            delta = self._step(poses, step)
+            trial = poses + delta
+            trial[:, 2] = wrap_angle(trial[:, 2])
+            Et = float(self.model.total(trial))
+            move = float(np.max(np.hypot(delta[:, 0], delta[:, 1]) + np.abs(delta[:, 2]) * rad))
+            if np.isfinite(Et) and Et < E:
+                poses, E = trial, Et
+                energies.append(E)
+            else:
+                step *= 0.5  # overshoot: the forces balance within this step; take smaller ones
+            if move < tol_m or step * cfg.snake_step_px < cfg.snake_tol_px:
+                log.info("snake: balance after %d iterations (E=%.3f)", it, E)
                 break
         return SnakeResult(poses, np.array(energies), it)
