@@ -16,12 +16,14 @@ Layout of a file written by `RecordingWriter` (zstd-chunked MCAP, indexed, with 
   config, attribution, ...).
 
 Readers raise `RecordingError` (path, what is wrong, how to fix) for missing, truncated, corrupt or
-foreign files, never a deep traceback.
+foreign files, never a deep traceback; `recover_recording(src, dst)` salvages the readable part of a
+damaged file (CLI: `hiermap recover`).
 """
 
 from __future__ import annotations
 
 from schemas.recording_reader import read_frames, read_images, read_messages, read_metadata, recording_info
+from schemas.recording_recover import recover_recording
 from schemas.recording_writer import METADATA_NAME, WORLD_FRAME, RecordingWriter
 
 __all__ = [
@@ -31,6 +33,7 @@ __all__ = [
     "read_messages",
     "read_metadata",
     "recording_info",
+    "recover_recording",
     "METADATA_NAME",
     "WORLD_FRAME",
 ]

@@ -19,7 +19,12 @@ from schemas.errors import DecodeError, RecordingError
 from schemas.keys import key_matches
 from schemas.messages import BY_SCHEMA_ID, Frame, GeoImage
 
-_FIX = "re-create it (e.g. `hiermap sim -o FILE` or `hiermap import ...`); a writer must be closed"
+
+def _fix(path: Path) -> str:
+    return (
+        f"salvage what is readable with `hiermap recover {path} -o {path.stem}-fixed.mcap`, or re-create "
+        f"it; a writer must be closed (use RecordingWriter as a context manager)"
+    )
 
 
 class _Open:
@@ -46,7 +51,7 @@ class _Open:
             self.file.close()
             raise RecordingError(
                 f"{self.path}: the MCAP file has no summary section (truncated, or the "
-                f"writer was not closed); {_FIX}"
+                f"writer was not closed); {_fix(self.path)}"
             )
 
     def close(self) -> None:
@@ -65,10 +70,10 @@ def _error(path: Path, exc: BaseException) -> RecordingError:
     if isinstance(exc, RecordingError):
         return exc
     if isinstance(exc, DecodeError):
-        return RecordingError(f"{path}: a recorded message is invalid: {exc}; {_FIX}")
+        return RecordingError(f"{path}: a recorded message is invalid: {exc}; {_fix(path)}")
     what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
     return RecordingError(
-        f"{path}: not a readable MCAP recording (truncated or corrupt: {what[:200]}); {_FIX}"
+        f"{path}: not a readable MCAP recording (truncated or corrupt: {what[:200]}); {_fix(path)}"
     )
 
 
@@ -92,7 +97,7 @@ def _iter_typed(
         except DecodeError as exc:
             raise RecordingError(
                 f"{rec.path}: message on {channel.topic!r} at log time "
-                f"{message.log_time / 1e9:.6f} s is invalid: {exc}; {_FIX}"
+                f"{message.log_time / 1e9:.6f} s is invalid: {exc}; {_fix(rec.path)}"
             ) from None
         yield channel.topic, message.log_time, msg
 

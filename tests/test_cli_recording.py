@@ -89,3 +89,15 @@ def test_bench_codec_prints_table_with_ratios() -> None:
     out = _cli("bench", "codec", "--number", "20", "--repeat", "1", "--beams", "361")
     assert out.returncode == 0, out.stderr
     assert "hiermap-codec/1" in out.stdout and "pydantic JSON" in out.stdout and "ratio" in out.stdout
+
+
+def test_recover_command(tmp_path: Path, recording: Path) -> None:
+    data = recording.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:-30])  # lose the footer: unreadable, but every chunk is intact
+    out = _cli("recover", str(cut), "-o", str(tmp_path / "fixed.mcap"), "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["truncated"] and result["messages_kept"] > 0
+    info = json.loads(_cli("info", str(tmp_path / "fixed.mcap"), "--json").stdout)
+    assert info["frames"] == 25 and info["has_image"]

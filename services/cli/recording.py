@@ -28,6 +28,30 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             return
         _print_info(summary)
 
+    @app.command("recover")
+    def recover(
+        damaged: Path = typer.Argument(..., help="Truncated or corrupt MCAP recording."),
+        output: Path = typer.Option(..., "--output", "-o", help="Where to write the recovered recording."),
+        as_json: bool = typer.Option(False, "--json", help="Print the counts as JSON."),
+    ) -> None:
+        """Salvage a damaged recording (e.g. of a process killed while writing): copy every chunk that
+        still reads and passes its CRC, up to the truncation point, dropping messages that no longer
+        decode, into a new valid file with a 'hiermap.recovery' metadata record.
+
+        Example: hiermap recover crashed.mcap -o fixed.mcap && hiermap info fixed.mcap
+        """
+        from schemas.recording import recover_recording
+
+        result = recover_recording(damaged, output)
+        if as_json:
+            typer.echo(json.dumps(result, indent=2, sort_keys=True))
+            return
+        typer.echo(
+            f"{output}: kept {result['messages_kept']:,} messages on {result['channels']} channels, dropped "
+            f"{result['messages_dropped']:,}, skipped {result['chunks_skipped']} corrupt chunks"
+            + (f"; the source stops early ({result['stopped_at']})" if result["truncated"] else "")
+        )
+
     @bench.command("codec")
     def bench_codec(
         beams: int = typer.Option(361, min=1, max=8192, help="Beams per frame."),
