@@ -257,3 +257,18 @@ def nan_payload(payload: bytes) -> bytes:
     raw = frame.odom_delta.tobytes()
     i = payload.rindex(raw)
     return payload[:i] + np.array([np.nan, 0, 0]).tobytes() + payload[i + len(raw) :]
+
+
+def test_up_cli_two_vehicles_replays_summarises_and_records(tmp_path, offline_reference) -> None:
+    limit = 80
+    out = tmp_path / "up.mcap"
+    res = subprocess.run([sys.executable, "-m", "services.cli", "up", "--replay", REC, "--vehicles", "ugv1,ugv2",
+                          "--limit", str(limit), "--record", str(out), "--log-dir", str(tmp_path / "logs"),
+                          "--timeout", "120"], capture_output=True, text=True, timeout=240, env=child_env())
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "summary" in res.stderr and "ugv2" in res.stderr
+    ref = offline_reference(REC, limit)
+    assert diff_outputs(ref, recorded_messages(str(out))) == []
+    ugv2 = recorded_messages(str(tmp_path / "up-ugv2.mcap"), vehicle="ugv2")
+    as_ugv1 = {k: [x.model_copy(update={"vehicle": "ugv1"}) for x in v] for k, v in ugv2.items()}
+    assert diff_outputs(ref, as_ugv1) == []

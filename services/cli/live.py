@@ -160,6 +160,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         hz: float = typer.Option(75.0, help="Frame rate of the latency run."),
         latency_frames: int = typer.Option(600, help="Frames of the latency run."),
         limit: int | None = typer.Option(None, help="Frames of the throughput run (default: all)."),
+        as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
     ) -> None:
         """Throughput (--rate max) and end-to-end latency (ingest publish → belief, at --hz) through
         the processes, beside the offline runner on the same recording; prints a table with ratios.
@@ -168,4 +169,4 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         """
         from services.bench import run_bench
 
-        run_bench(recording, hz=hz, latency_frames=latency_frames, limit=limit)
+        run_bench(recording, hz=hz, latency_frames=latency_frames, limit=limit, as_json=as_json)

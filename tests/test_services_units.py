@@ -1,0 +1,145 @@
+"""Unit tests of the service building blocks that need no network: seq joining, settings, wire
+checks, selector parameters, size guards; and one-line CLI errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hiermap.errors import ConfigError, InputError
+from services.common import VehicleGuard
+from services.join import JoinOverflow, SeqJoiner
+from services.settings import ServiceSettings, load_settings
+from services.stage import parse_range
+
+
+def test_joiner_releases_in_seq_order_whatever_the_arrival_order() -> None:
+    rng = np.random.default_rng(7)
+    parts = [("frame", s, s - 1) for s in range(50)] + [("label", s, s - 1) for s in range(50)]
+    order = rng.permutation(len(parts))
+    j = SeqJoiner(("frame", "label"))
+    released = []
+    for i in order:
+        stream, seq, prev = parts[i]
+        j.add(stream, seq, f"{stream}{seq}", prev)
+        released += [s for s, _ in j.pop_ready()]
+    assert released == list(range(50))
+    assert j.pending == {}
+
+
+def test_joiner_drops_duplicates_and_replays_from_a_restarted_upstream() -> None:
+    j = SeqJoiner(("frame",))
+    for s in range(5):
+        j.add("frame", s, s, s - 1)
+    assert [s for s, _ in j.pop_ready()] == [0, 1, 2, 3, 4]
+    assert not j.add("frame", 2, "again", 1)  # restarted publisher, from the start
+    assert j.add("frame", 5, 5, 4)
+    assert not j.add("frame", 5, "copy", 4)
+    assert j.duplicates == 2
+    assert [p["frame"] for _, p in j.pop_ready()] == [5]
+
+
+def test_joiner_skips_a_seq_its_producer_dropped_and_detects_a_lost_one() -> None:
+    j = SeqJoiner(("frame", "label"))
+    for s in range(4):
+        j.add("frame", s, s, s - 1)
+    j.add("label", 0, 0, -1)
+    j.add("label", 2, 2, 0)  # the segmenter rejected frame 1: the label chain jumps over it
+    assert [s for s, _ in j.pop_ready()] == [0, 2]
+    assert j.skipped == 1
+    j.add("frame", 5, 5, 4)  # frame 4 lost in transit: chain broken, nothing released, repair asked
+    j.add("label", 3, 3, 2)
+    assert [s for s, _ in j.pop_ready()] == [3]
+    j.add("label", 5, 5, 3)
+    assert list(j.pop_ready()) == [] and j.gap() == 4
+    j.add("frame", 4, 4, 3)  # the repair brings it back; label 4 never existed: seq 4 is dropped
+    assert [s for s, _ in j.pop_ready()] == [5] and j.gap() is None
+
+
+def test_joiner_waits_for_an_optional_part_and_bounds_memory() -> None:
+    j = SeqJoiner(("eig",), ready=lambda seq, parts: seq != 1 or "model" in parts, max_pending=3)
+    j.add("eig", 0, 0, -1)
+    j.add("eig", 1, 1, 0)
+    assert [s for s, _ in j.pop_ready()] == [0]
+    j.add("model", 1, "m", None)
+    assert [sorted(p) for _, p in j.pop_ready()] == [["eig", "model"]]
+    with pytest.raises(JoinOverflow, match="pending"):
+        for s in range(10, 20):
+            j.add("eig", s, s, s - 1)
+
+
+def test_settings_from_env_and_cli_with_one_line_errors(monkeypatch) -> None:
+    monkeypatch.setenv("HIERMAP_VEHICLE", "ugv7")
+    assert load_settings(ServiceSettings).vehicle == "ugv7"
+    assert load_settings(ServiceSettings, vehicle="ugv2", connect=None).vehicle == "ugv2"
+    with pytest.raises(ConfigError, match=r"vehicle='a/b'.*--vehicle"):
+        load_settings(ServiceSettings, vehicle="a/b")
+    with pytest.raises(ConfigError, match="replay"):
+        load_settings(ServiceSettings, replay="x.mcap")  # an ingest option given to another service
+
+
+def test_history_selector_parameters() -> None:
+    assert parse_range({"from": "3", "to": "9"}) == (3, 9, None)
+    assert parse_range({"last": "1"}) == (None, None, 1)
+    with pytest.raises(InputError, match="from='x'"):
+        parse_range({"from": "x"})
+
+
+def test_wire_rejects_wrong_schema_and_version_before_parsing() -> None:
+    from schemas import codec
+    from schemas import messages as m
+    from services import wire
+
+    label = m.Label(vehicle="ugv1", seq=3, submap_id=0, node_id=0, submap_shift=False, node_shift=False,
+                    shift_reason="", delta_app=0.0, delta_heading_rad=0.0, travelled_m=1.0,
+                    odom_pose=np.zeros(3))
+    payload, encoding = wire.encode(label)
+    assert wire.decode(payload, encoding, m.Label) == label
+    with pytest.raises(wire.WrongSchema, match="hiermap.Frame/1"):
+        wire.decode(payload, encoding, m.Frame)
+    with pytest.raises(wire.WrongSchema):
+        wire.decode(payload, encoding.replace("/1", "/2"), m.Label)
+    with pytest.raises(InputError):
+        wire.decode(b"junk", codec.encoding_string(m.Label), m.Label)
+
+
+def test_guard_rejects_other_vehicles_and_changed_sizes() -> None:
+    from types import SimpleNamespace as NS
+
+    g = VehicleGuard("ugv1")
+    frame = type("Frame", (), {})
+    f1 = frame()
+    f1.__dict__.update(vehicle="ugv1", seq=1, ranges_m=np.zeros(180))
+    g.check("frame", f1)
+    f2 = frame()
+    f2.__dict__.update(vehicle="ugv1", seq=2, ranges_m=np.zeros(90))
+    with pytest.raises(InputError, match=r"sizes \(90,\).*\(180,\)"):
+        g.check("frame", f2)
+    with pytest.raises(InputError, match="ugv9"):
+        g.check("label", NS(vehicle="ugv9", seq=1))
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["service", "nosuch"], "service 'nosuch' is not one of"),
+        (["service", "ingest", "--connect", "tcp/127.0.0.1:1"], "nothing to replay"),
+        (["service", "segmentation", "--connect", "tcp/127.0.0.1:1"], "cannot open a zenoh session"),
+        (["query", "node", "--connect", "tcp/127.0.0.1:1"], "cannot open a zenoh session"),
+        (["up", "--replay", "no/such.mcap"], "does not exist"),
+    ],
+)
+def test_cli_errors_are_one_line(args: list[str], message: str) -> None:
+    res = subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert message in res.stderr and "Traceback" not in res.stderr
+
+
+def test_cli_help_teaches() -> None:
+    for cmd in (["router"], ["service"], ["up"], ["query", "node"], ["status"], ["bench", "pipeline"]):
+        res = subprocess.run([sys.executable, "-m", "services.cli", *cmd, "--help"], capture_output=True,
+                             text=True, timeout=60)
+        assert res.returncode == 0 and "Example" in res.stdout, (cmd, res.stdout[-300:])
