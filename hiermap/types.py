@@ -30,7 +30,9 @@ NO_NODE = -1
 class Frame:
     """One laser scan plus odometry: the input of the pipeline.
 
-    ranges_m: (d,) float32, metres; invalid beams are stored as they arrived (the segmenter cleans).
+    ranges_m: (d,) float32, metres: finite values >= 0, or +inf for "no return". Importers map
+    sensor error codes (NaN, negative) to 0 or +inf; the wire contract rejects NaN and negatives, and
+    the segmenter cleans what remains (0 and +inf become max range).
     """
 
     seq: int
