@@ -18,6 +18,9 @@ def clean_ranges(ranges_m: np.ndarray, max_range_m: float) -> tuple[np.ndarray, 
     negative ranges and -inf become 0. Finite in-range beams pass unchanged.
     """
     z = np.asarray(ranges_m, dtype=np.float64)
+    lo, hi = float(z.min()), float(z.max())
+    if lo >= 0.0 and hi <= max_range_m:  # NaN fails both comparisons, so this is the all-valid path
+        return z.copy(), 0
     bad_high = ~np.isfinite(z) & ~np.isneginf(z) | (z > max_range_m)
     bad_low = np.isneginf(z) | (z < 0.0)
     n_bad = int(np.count_nonzero(bad_high | bad_low))

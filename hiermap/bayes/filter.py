@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.special import logsumexp
 
 from hiermap.bayes.hypotheses import HypothesisParams, HypothesisTracker
 from hiermap.bayes.motion import banded_node_prediction, submap_shift_prediction
@@ -69,6 +68,9 @@ class TopologicalFilter:
         self._last_seq: int | None = None
         self._node_submap: list[int] = []
         self._node_start: list[float] = []
+        self._n_adm = 0  # admitted candidate prefix (only grows)
+        self._cache_n = -1
+        self._cache: tuple[np.ndarray, float, np.ndarray, np.ndarray] | None = None
         self._travel = 0.0
         self._last_node_shift_m = 0.0
         self._model: EigenModel | None = None
@@ -109,14 +111,14 @@ class TopologicalFilter:
         # ---- prediction ----
         n = p.shape[0] - 1
         if n > 0:
-            centres, end_m = self._centres(n)
+            centres, end_m, first_next, _ = self._tables(n)
             if label.node_shift:
                 delta = label.travelled_m - self._last_node_shift_m
                 p[1:], left = banded_node_prediction(p[1:], centres, end_m, delta, cfg.motion_sigma_m,
                                                      cfg.band_sigmas)
                 p[0] += left
             if label.submap_shift:
-                p[1:], left = submap_shift_prediction(p[1:], self._first_of_next(n), cfg.gamma)
+                p[1:], left = submap_shift_prediction(p[1:], first_next, cfg.gamma)
                 p[0] += left
             enter = min(1.0, cfg.p_enter_per_m * step_m) * p[0]
             leave = min(1.0, cfg.p_leave_per_m * step_m) * p[1:]
@@ -131,7 +133,7 @@ class TopologicalFilter:
         if n > 0 and weight > 0 and m is not None and eig.model_version == m.version:
             ll_sub = submap_loglik(eig.w, m.submap_means, m.submap_spreads, cfg.observation_model,
                                    cfg.var_floor)
-            rows = np.searchsorted(m.submap_ids, np.asarray(self._node_submap[:n]))
+            rows = np.searchsorted(m.submap_ids, self._tables(n)[3])
             ll_nodes = ll_sub[rows]
             if cfg.node_appearance and m.node_means is not None and len(m.node_ids) >= n:
                 ll_nodes = submap_loglik(eig.w, m.node_means[:n], m.submap_spreads[rows],
@@ -143,43 +145,42 @@ class TopologicalFilter:
                                         cfg.thesis_unmapped_loglik) + cfg.unmapped_offset
             logp[0] += weight * ll0
             logp[1:] += weight * ll_nodes
-        logp -= logsumexp(logp)
+        top = float(np.max(logp))
+        logp -= top + float(np.log(np.sum(np.exp(logp - top))))
         self._logp = logp
         return self._belief(label, step_m)
 
     # -- internals -------------------------------------------------------------------------------------
-    def _n_admissible(self) -> int:
+    def _grow(self, p: np.ndarray) -> np.ndarray:
+        """Admit the next nodes once their submap is modelled and they lie `exclusion_m` behind (O(1))."""
         m = self._model
         if m is None or len(m.submap_ids) == 0:
-            return 0
-        last_sub = int(m.submap_ids.max())
-        starts = np.asarray(self._node_start)
-        ends = np.append(starts[1:], self._travel)
-        subs = np.asarray(self._node_submap)
-        ok = (subs <= last_sub) & (ends <= self._travel - self.cfg.exclusion_m)
-        bad = np.flatnonzero(~ok)
-        return int(bad[0]) if bad.size else len(subs)
-
-    def _grow(self, p: np.ndarray) -> np.ndarray:
-        n_new = self._n_admissible()
-        if n_new > p.shape[0] - 1:
-            p = np.concatenate([p, np.zeros(n_new - (p.shape[0] - 1))])
+            return p
+        last_sub = int(m.submap_ids[-1])
+        k, nn = self._n_adm, len(self._node_submap)
+        limit = self._travel - self.cfg.exclusion_m
+        while k + 1 < nn and self._node_submap[k] <= last_sub and self._node_start[k + 1] <= limit:
+            k += 1
+        if k > self._n_adm:
+            p = np.concatenate([p, np.zeros(k - self._n_adm)])
+            self._n_adm = k
         return p
 
-    def _centres(self, n: int) -> tuple[np.ndarray, float]:
-        starts = np.asarray(self._node_start[: n + 1] if len(self._node_start) > n else self._node_start)
-        ends = np.append(starts[1:], self._travel)[:n]
-        return 0.5 * (starts[:n] + ends), float(ends[-1])
-
-    def _first_of_next(self, n: int) -> np.ndarray:
-        subs = np.asarray(self._node_submap[:n])
-        first = np.full(n, -1, np.int64)
-        change = np.flatnonzero(np.diff(subs) != 0) + 1  # first node of each later submap
-        if change.size:
-            k = np.searchsorted(change, np.arange(n), side="right")
-            has = k < change.size
-            first[has] = change[k[has]]
-        return first
+    def _tables(self, n: int) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+        """(centres (n,), end of the mapped part, first node of each node's next submap (n,), rows)."""
+        if self._cache_n != n or self._cache is None:
+            starts = np.asarray(self._node_start[: n + 1])
+            centres = 0.5 * (starts[:n] + starts[1: n + 1])
+            subs = np.asarray(self._node_submap[:n], np.int64)
+            first = np.full(n, -1, np.int64)
+            change = np.flatnonzero(np.diff(subs) != 0) + 1
+            if change.size:
+                k = np.searchsorted(change, np.arange(n), side="right")
+                has = k < change.size
+                first[has] = change[k[has]]
+            self._cache = (centres, float(starts[n]), first, subs)
+            self._cache_n = n
+        return self._cache
 
     def _belief(self, label: Label, step_m: float) -> tuple[Belief, tuple[LoopEvent, ...]]:
         cfg = self.cfg
@@ -188,7 +189,9 @@ class TopologicalFilter:
         best, conf, topk = NO_NODE, 0.0, ()
         best_sub = NO_NODE
         if n > 0:
-            order = np.argsort(-p[1:], kind="stable")[: cfg.top_k]
+            k = min(cfg.top_k, n)
+            part = np.argpartition(-p[1:], k - 1)[:k] if n > k else np.arange(n)
+            order = part[np.lexsort((part, -p[1 + part]))]
             topk = tuple(NodeProb(int(i), float(p[1 + i])) for i in order)
             best = int(order[0])
             best_sub = self._node_submap[best]

@@ -1,0 +1,140 @@
+"""`hiermap bench core`: cost of the method core (segmentation, eigenspace, Bayes filter; thesis §3.6.7).
+
+Three measurements, all on seeded synthetic 361-beam frames (hiermap.benchmarks.synthetic):
+
+* per-stage step cost (median, p99) once the map holds `n_submaps` submaps (one 10 m node each),
+  excluding the rebuild frames; the stages are driven exactly as in the pipeline;
+* eigenspace rebuild time against the number of stored frames (same number of submaps), which the
+  running sums make flat (method.md §2 Decision);
+* peak traced memory (tracemalloc) and max RSS of a full HierMapper run over `memory_frames` frames.
+
+Times are wall-clock `perf_counter` on this machine; OpenBLAS threads matter (run with
+OPENBLAS_NUM_THREADS=1 on a shared machine, see docs/method-impl.md).
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+import tracemalloc
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from hiermap.bayes import TopologicalFilter
+from hiermap.eigenspace import Eigenspace, EigenspaceConfig
+from hiermap.pipeline import HierMapper
+from hiermap.segmentation import Segmenter
+from hiermap.types import Frame, Label
+
+STEP_M = 1.0
+
+
+def frame_stream(n: int, n_beams: int, submap_len: int, seed: int) -> Iterator[Frame]:
+    """`n` random 361-beam frames whose appearance jumps every `submap_len` frames (1 m apart)."""
+    rng = np.random.default_rng(seed)
+    base = rng.uniform(1, 20, n_beams)
+    inc = np.pi / (n_beams - 1)
+    for i in range(n):
+        if i % submap_len == 0:
+            base = rng.uniform(1, 20, n_beams)
+        z = (base + 0.1 * rng.standard_normal(n_beams)).astype(np.float32)
+        yield Frame(i, 0.1 * i, z, -np.pi / 2, inc, 30.0, np.array([STEP_M, 0.0, 0.0]) if i else np.zeros(3))
+
+
+def forced_label(i: int, submap_len: int, node_every: int) -> Label:
+    """Label with a submap every `submap_len` frames and a node every `node_every` frames within it."""
+    sub = i // submap_len
+    k = i % submap_len
+    nodes_per_sub = -(-submap_len // node_every)
+    node = sub * nodes_per_sub + k // node_every
+    return Label(i, sub, node, k == 0, k % node_every == 0, "", 0.0, 0.0, i * STEP_M, np.zeros(3))
+
+
+@dataclass
+class StageCost:
+    name: str
+    median_ms: float
+    p99_ms: float
+    n: int
+
+
+def _stats(name: str, t: list[float]) -> StageCost:
+    a = np.asarray(t) * 1e3
+    return StageCost(name, float(np.median(a)), float(np.percentile(a, 99)), len(a))
+
+
+def step_costs(n_beams: int = 361, n_components: int = 40, n_submaps: int = 500, submap_len: int = 10,
+               n_measure: int = 2000, seed: int = 0,
+               progress: Callable[[int, int], None] | None = None) -> list[StageCost]:
+    """Per-stage step cost with `n_submaps` mapped submaps; rebuild frames excluded."""
+    es = Eigenspace(EigenspaceConfig(n_components=n_components))
+    tf = TopologicalFilter()
+    seg = Segmenter()
+    n_warm = n_submaps * submap_len + 1
+    total = n_warm + n_measure
+    t_seg, t_eig, t_bay, t_all = [], [], [], []
+    pc = time.perf_counter
+    for i, f in enumerate(frame_stream(total, n_beams, submap_len, seed)):
+        measuring = i >= n_warm
+        if not measuring:
+            lab = forced_label(i, submap_len, submap_len)
+        else:  # after warm-up: one long submap (no rebuild but the first), a node every 10 m
+            k = i - n_warm
+            lab = Label(i, n_submaps, n_submaps + k // 10, k == 0, k % 10 == 0, "", 0.0, 0.0, i * STEP_M,
+                        np.zeros(3))
+        t0 = pc()
+        seg.step(f)
+        t1 = pc()
+        eig, model = es.step(f, lab)
+        t2 = pc()
+        tf.step(lab, eig, model)
+        t3 = pc()
+        if measuring and model is None:
+            t_seg.append(t1 - t0)
+            t_eig.append(t2 - t1)
+            t_bay.append(t3 - t2)
+            t_all.append(t3 - t0)
+        if progress is not None and i % 200 == 0:
+            progress(i, total)
+    return [_stats("segmentation", t_seg), _stats("eigenspace", t_eig), _stats("bayes filter", t_bay),
+            _stats("pipeline (sum)", t_all)]
+
+
+def rebuild_times(stored: tuple[int, ...] = (1_000, 10_000, 100_000), n_submaps: int = 500,
+                  n_beams: int = 361, n_components: int = 40, seed: int = 0,
+                  progress: Callable[[int, int], None] | None = None) -> list[tuple[int, int, float]]:
+    """[(stored frames, submaps, median ms of the last 5 rebuilds)] with the same number of submaps."""
+    rows = []
+    for n in stored:
+        submap_len = max(2, n // n_submaps)
+        es = Eigenspace(EigenspaceConfig(n_components=n_components))
+        times: list[float] = []
+        for i, f in enumerate(frame_stream(n + 1, n_beams, submap_len, seed)):
+            lab = forced_label(i, submap_len, submap_len)
+            t0 = time.perf_counter()
+            _, model = es.step(f, lab)
+            if model is not None:
+                times.append(time.perf_counter() - t0)
+            if progress is not None and i % 1000 == 0:
+                progress(i, n)
+        rows.append((n, len(es._ids), float(np.median(times[-5:]) * 1e3)))
+    return rows
+
+
+def peak_memory(n_frames: int = 100_000, submap_len: int = 200, n_beams: int = 361, seed: int = 0,
+                progress: Callable[[int, int], None] | None = None) -> tuple[float, float, float]:
+    """(peak traced MB, max RSS MB, seconds) of a HierMapper run over `n_frames` frames."""
+    mapper = HierMapper()
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    for i, f in enumerate(frame_stream(n_frames, n_beams, submap_len, seed)):
+        mapper.step(f)
+        if progress is not None and i % 1000 == 0:
+            progress(i, n_frames)
+    dt = time.perf_counter() - t0
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return peak / 2**20, rss_mb, dt
