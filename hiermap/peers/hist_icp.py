@@ -2,9 +2,10 @@
 
 The 10 candidates nearest to the query under the Wasserstein distance of range histograms
 (`hiermap.peers.histogram`) are each aligned to the query with point-to-point ICP
-(`hiermap.peers.icp`), from a few initial rotations (a revisit faces within 1 rad, and ICP from a
-single guess misses the larger turns). The candidate with the highest verification score
-`inlier_ratio / max(rms_m, rms_floor_m)` is named; that score is the confidence.
+(`hiermap.peers.icp`). A revisit faces within 1 rad and ICP from a single guess misses the larger
+turns, so a short coarse run starts from each of a few initial rotations and the best start is
+refined. The candidate with the highest verification score `inlier_ratio / max(rms_m, rms_floor_m)`
+is named; that score is the confidence.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ from hiermap.types import Frame
 class HistIcpConfig(HistogramConfig):
     top_k: int = Field(10, ge=1, description="histogram candidates passed to ICP")
     init_rotations_rad: tuple[float, ...] = Field((0.0, -0.5, 0.5), description="ICP initial rotations")
-    max_iter: int = Field(30, ge=1)
+    coarse_iter: int = Field(5, ge=1, description="ICP iterations from each initial rotation")
+    max_iter: int = Field(30, ge=1, description="ICP iterations refining the best start")
     max_corr_m: float = Field(1.0, gt=0.0, description="ICP correspondence gate")
     inlier_m: float = Field(0.2, gt=0.0, description="inlier distance after convergence")
     rms_floor_m: float = Field(0.02, gt=0.0, description="floor of the residual in the score")
@@ -58,10 +60,12 @@ class HistIcpPeer:
                         trees[j] = cKDTree(pts[j]) if len(pts[j]) else None
                     if trees[j] is None:
                         continue
-                    for rot in c.init_rotations_rad:
-                        res = icp(pts[t], trees[j], pts[j], se2(0.0, 0.0, rot), c.max_iter, c.max_corr_m,
-                                  c.inlier_m)
-                        s = res.inlier_ratio / max(res.rms_m, c.rms_floor_m)
-                        if s > score[t]:
-                            best[t], score[t] = j, s
+                    # coarse pass from every initial rotation, then refine only the best start
+                    starts = [icp(pts[t], trees[j], pts[j], se2(0.0, 0.0, rot), c.coarse_iter, c.max_corr_m,
+                                  c.inlier_m) for rot in c.init_rotations_rad]
+                    start = max(starts, key=lambda r: (r.inlier_ratio, -r.rms_m))
+                    res = icp(pts[t], trees[j], pts[j], start.T, c.max_iter, c.max_corr_m, c.inlier_m)
+                    s = res.inlier_ratio / max(res.rms_m, c.rms_floor_m)
+                    if s > score[t]:
+                        best[t], score[t] = j, s
         return PeerResult(self.name, best, score, timer.ms / max(n, 1))

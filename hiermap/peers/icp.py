@@ -2,7 +2,7 @@
 candidates the way 2D loop closing is done in practice.
 
 Each iteration pairs every source point with its nearest target point, drops pairs farther than
-`max_corr_m`, and solves the rigid 2D transform in closed form (Arun et al. 1987 / Kabsch SVD).
+`max_corr_m`, and solves the rigid 2D transform in closed form (Arun et al. 1987, 2D closed form).
 The result reports the inlier ratio (fraction of source points within `inlier_m` of the target after
 convergence) and the RMS residual of those inliers; the verification score is
 `inlier_ratio / max(rms_m, rms_floor_m)`.
@@ -27,14 +27,17 @@ class IcpResult:
 
 
 def _rigid_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """(3, 3) least-squares rigid transform mapping src (m, 2) onto dst (m, 2)."""
+    """(3, 3) least-squares rigid transform mapping src (m, 2) onto dst (m, 2).
+
+    Closed form of the 2D case of Arun et al. (1987): on centred points, the rotation angle is
+    atan2(Σ (x_s y_d − y_s x_d), Σ (x_s x_d + y_s y_d)); the translation maps the centroids."""
     cs, cd = src.mean(axis=0), dst.mean(axis=0)
-    H = (src - cs).T @ (dst - cd)
-    U, _, Vt = np.linalg.svd(H)
-    R = Vt.T @ U.T
-    if np.linalg.det(R) < 0:
-        Vt[1] *= -1
-        R = Vt.T @ U.T
+    a, b = src - cs, dst - cd
+    cross = np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+    dot = np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])
+    theta = np.arctan2(cross, dot)
+    c, s = np.cos(theta), np.sin(theta)
+    R = np.array([[c, -s], [s, c]])
     T = np.eye(3)
     T[:2, :2] = R
     T[:2, 2] = cd - R @ cs
