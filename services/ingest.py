@@ -33,6 +33,8 @@ log = logging.getLogger(__name__)
 
 class IngestSettings(ServiceSettings):
     replay: str | None = Field(None, description="MCAP recording to replay.")
+    sim: str | None = Field(None, description="'jungle': simulate a run live instead of replaying a file.")
+    sim_seed: int = Field(0, ge=0, description="Seed of the simulated world (with --sim).")
     rate: str = Field("max", description="'max' or a real-time factor (1 = real time).")
     hz: float | None = Field(None, gt=0, description="Fixed frame rate instead of the recording's stamps.")
     window: int = Field(256, ge=1, description="Frames in flight beyond the newest belief.")
@@ -51,19 +53,34 @@ class IngestSettings(ServiceSettings):
         return value
 
 
+def load_frames(settings: IngestSettings) -> list[Any]:
+    """The frames to publish: from the recording (this vehicle's, or the only vehicle's) or simulated."""
+    if settings.sim:
+        if settings.sim != "jungle":
+            raise InputError(f"ingest: --sim {settings.sim!r} is not supported; use --sim jungle")
+        from hiermap.sim.config import JungleConfig
+        from hiermap.sim.simulate import simulate_jungle
+
+        cfg = JungleConfig(seed=settings.sim_seed, n_frames=settings.limit)
+        return list(simulate_jungle(cfg)[0].frames)
+    if not settings.replay:
+        raise InputError("ingest: nothing to replay; pass --replay RECORDING.mcap (or --sim jungle)")
+    from schemas.recording import read_frames, recording_info
+
+    vehicles = recording_info(settings.replay).get("vehicles") or []
+    if len(vehicles) > 1:
+        chosen = settings.vehicle if settings.vehicle in vehicles else vehicles[0]
+        return list(read_frames(settings.replay, vehicle=chosen))
+    return list(read_frames(settings.replay))
+
+
 class IngestStage(StageLogic):
     name = "ingest"
 
     def __init__(self, settings: IngestSettings, keys: Any):
-        from schemas.recording import read_frames, recording_info
-
-        if not settings.replay:
-            raise InputError("ingest: nothing to replay; pass --replay RECORDING.mcap")
         self.settings = settings
         self.keys = keys
-        vehicles = recording_info(settings.replay).get("vehicles") or []
-        vehicle = settings.vehicle if settings.vehicle in vehicles or len(vehicles) != 1 else vehicles[0]
-        frames = list(read_frames(settings.replay, vehicle=vehicle if len(vehicles) > 1 else None))
+        frames = load_frames(settings)
         if settings.limit:
             frames = frames[: settings.limit]
         if not frames:

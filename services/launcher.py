@@ -139,7 +139,9 @@ class ProcessGroup:
             try:
                 c.proc.wait(max(0.1, t_end - time.monotonic()))
             except subprocess.TimeoutExpired:
-                log.warning("%s did not stop within %s s: SIGKILL", c.name, deadline_s)
+                log.warning(
+                    "%s did not stop within %s s: SIGKILL; log tail:\n%s", c.name, deadline_s, c.tail()
+                )
                 c.proc.kill()
                 c.proc.wait(5)
 

@@ -262,9 +262,30 @@ def nan_payload(payload: bytes) -> bytes:
 def test_up_cli_two_vehicles_replays_summarises_and_records(tmp_path, offline_reference) -> None:
     limit = 80
     out = tmp_path / "up.mcap"
-    res = subprocess.run([sys.executable, "-m", "services.cli", "up", "--replay", REC, "--vehicles", "ugv1,ugv2",
-                          "--limit", str(limit), "--record", str(out), "--log-dir", str(tmp_path / "logs"),
-                          "--timeout", "120"], capture_output=True, text=True, timeout=240, env=child_env())
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "up",
+            "--replay",
+            REC,
+            "--vehicles",
+            "ugv1,ugv2",
+            "--limit",
+            str(limit),
+            "--record",
+            str(out),
+            "--log-dir",
+            str(tmp_path / "logs"),
+            "--timeout",
+            "120",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        env=child_env(),
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     assert "summary" in res.stderr and "ugv2" in res.stderr
     ref = offline_reference(REC, limit)
@@ -272,3 +293,61 @@ def test_up_cli_two_vehicles_replays_summarises_and_records(tmp_path, offline_re
     ugv2 = recorded_messages(str(tmp_path / "up-ugv2.mcap"), vehicle="ugv2")
     as_ugv1 = {k: [x.model_copy(update={"vehicle": "ugv1"}) for x in v] for k, v in ugv2.items()}
     assert diff_outputs(ref, as_ugv1) == []
+
+
+def test_one_stage_against_the_router_fixture_scripted_frames(zenoh_router) -> None:
+    """A single segmentation process fed a scripted list of frames (with the chain attachment) must
+    answer exactly the labels of the in-process Segmenter, serve the latest label, and stop on SIGINT."""
+    import signal
+    import threading
+
+    import zenoh
+
+    from hiermap.segmentation import Segmenter
+    from schemas import codec
+    from schemas import messages as m
+    from schemas.recording import read_frames
+    from services.session import open_session, zenoh_config
+
+    frames = list(read_frames(REC))[:40]
+    segmenter = Segmenter()
+    expected = [m.Label.from_core(segmenter.step(f)) for f in frames]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "service", "segmentation", "--connect", zenoh_router],
+        env=child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        with open_session(zenoh_config(connect=zenoh_router)) as s:
+            got: list = []
+            cond = threading.Condition()
+
+            def on_label(sample: zenoh.Sample) -> None:
+                with cond:
+                    got.append(codec.decode(sample.payload.to_bytes(), m.Label))
+                    cond.notify_all()
+
+            sub = s.declare_subscriber("hiermap/ugv1/label", on_label)
+            t_end = time.monotonic() + 60
+            while not any(r.ok for r in s.liveliness().get("hiermap/ugv1/alive/segmentation", timeout=1.0)):
+                assert proc.poll() is None and time.monotonic() < t_end, "segmentation never came up"
+            pub = s.declare_publisher("hiermap/ugv1/frame", congestion_control=zenoh.CongestionControl.BLOCK)
+            for prev, f in zip([-1] + [f.seq for f in frames[:-1]], frames, strict=True):
+                pub.put(
+                    codec.encode(m.Frame.from_core(f)),
+                    encoding=codec.encoding_string(m.Frame),
+                    attachment=str(prev).encode(),
+                )
+            with cond:
+                assert cond.wait_for(lambda: len(got) >= len(frames), 60), f"{len(got)} labels"
+            assert got == expected
+            latest = [r.ok for r in s.get("hiermap/ugv1/label", timeout=5) if r.ok is not None]
+            assert codec.decode(latest[0].payload.to_bytes(), m.Label) == expected[-1]
+            sub.undeclare()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)

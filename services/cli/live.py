@@ -36,6 +36,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         zenoh_config: str | None = typer.Option(None, help="Zenoh JSON5 config file (else $ZENOH_CONFIG)."),
         pipeline_config: str | None = typer.Option(None, help="PipelineConfig YAML/JSON for the stages."),
         replay: str | None = typer.Option(None, help="[ingest] MCAP recording to replay."),
+        sim: str | None = typer.Option(None, help="[ingest] 'jungle': simulate the run live instead."),
         rate: str | None = typer.Option(None, help="[ingest] 'max' or a real-time factor."),
         hz: float | None = typer.Option(None, help="[ingest] fixed frame rate instead of stamps."),
         window: int | None = typer.Option(None, help="[ingest] frames in flight beyond the newest belief."),
