@@ -112,13 +112,15 @@ class TopologicalFilter:
         n = p.shape[0] - 1
         if n > 0:
             centres, end_m, first_next, _ = self._tables(n)
-            if label.node_shift:
+            if label.node_shift:  # a submap shift is a node shift too
                 delta = label.travelled_m - self._last_node_shift_m
-                p[1:], left = banded_node_prediction(p[1:], centres, end_m, delta, cfg.motion_sigma_m,
+                moved, left = banded_node_prediction(p[1:], centres, end_m, delta, cfg.motion_sigma_m,
                                                      cfg.band_sigmas)
-                p[0] += left
-            if label.submap_shift:
-                p[1:], left = submap_shift_prediction(p[1:], first_next, cfg.gamma)
+                if label.submap_shift:  # γ: next mapped submap's first node; 1 − γ: node motion only
+                    jumped, left_j = submap_shift_prediction(p[1:], first_next, 1.0)
+                    moved = cfg.gamma * jumped + (1.0 - cfg.gamma) * moved
+                    left = cfg.gamma * left_j + (1.0 - cfg.gamma) * left
+                p[1:] = moved
                 p[0] += left
             enter = min(1.0, cfg.p_enter_per_m * step_m) * p[0]
             leave = min(1.0, cfg.p_leave_per_m * step_m) * p[1:]
