@@ -32,26 +32,43 @@ def offline_fps(recording: str, limit: int | None) -> dict[str, float]:
         "t = time.perf_counter(); out = run_batch(frames, skip_rejected=True); dt = time.perf_counter() - t\n"
         "print(json.dumps({'frames': len(frames), 'seconds': dt, 'fps': len(frames) / dt}))\n"
     )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=child_env(), check=True)
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=child_env(), check=True
+    )
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
 def distributed(recording: str, args: list[str], timeout_s: float = 600.0) -> dict[str, Any]:
     with start_system(["ugv1"]) as system:
-        system.start_service("ingest", "ugv1", ["--replay", recording, "--wait-for", ",".join(PIPELINE), *args])
+        system.start_service(
+            "ingest", "ugv1", ["--replay", recording, "--wait-for", ",".join(PIPELINE), *args]
+        )
         obs = system.observer
-        obs.wait_for(lambda: obs.counter("ugv1/ingest", "done", 0) == 1, timeout_s, "ingest done", system.group.check)
+        obs.wait_for(
+            lambda: obs.counter("ugv1/ingest", "done", 0) == 1, timeout_s, "ingest done", system.group.check
+        )
         d = obs.diag["ugv1/ingest"]
         # the final diag is published at once when done; its latency stats cover the last 2000 frames
         frames = int(d.counters["frames"])
         seconds = d.counters["replay_ms"] / 1e3
-        return {"frames": frames, "seconds": seconds, "fps": frames / seconds if seconds else 0.0,
-                "latency_p50_ms": d.latency_p50_ms, "latency_p99_ms": d.latency_p99_ms,
-                "latency_max_ms": d.latency_max_ms, "latency_count": d.latency_count}
+        return {
+            "frames": frames,
+            "seconds": seconds,
+            "fps": frames / seconds if seconds else 0.0,
+            "latency_p50_ms": d.latency_p50_ms,
+            "latency_p99_ms": d.latency_p99_ms,
+            "latency_max_ms": d.latency_max_ms,
+            "latency_count": d.latency_count,
+        }
 
 
-def run_bench(recording: str, hz: float = 75.0, latency_frames: int = 600, limit: int | None = None,
-              as_json: bool = False) -> dict[str, Any]:
+def run_bench(
+    recording: str,
+    hz: float = 75.0,
+    latency_frames: int = 600,
+    limit: int | None = None,
+    as_json: bool = False,
+) -> dict[str, Any]:
     from rich.console import Console
     from rich.table import Table
 
@@ -61,8 +78,15 @@ def run_bench(recording: str, hz: float = 75.0, latency_frames: int = 600, limit
     thr = distributed(recording, ["--rate", "max"] + (["--limit", str(limit)] if limit else []))
     lat = distributed(recording, ["--hz", str(hz), "--limit", str(latency_frames)])
     ratio = thr["fps"] / off["fps"] if off["fps"] else 0.0
-    result = {"recording": recording, "offline": off, "throughput": thr, "latency": lat, "ratio": ratio,
-              "hz": hz, "bench_s": time.monotonic() - t0}
+    result = {
+        "recording": recording,
+        "offline": off,
+        "throughput": thr,
+        "latency": lat,
+        "ratio": ratio,
+        "hz": hz,
+        "bench_s": time.monotonic() - t0,
+    }
     if as_json:
         print(json.dumps(result, indent=1))
         return result
@@ -72,13 +96,25 @@ def run_bench(recording: str, hz: float = 75.0, latency_frames: int = 600, limit
 
     def row(name: str, value: float, target: float, higher: bool, fmt: str = "{:.1f}") -> None:
         met = value >= target if higher else value <= target
-        table.add_row(name, fmt.format(value), ("≥ " if higher else "≤ ") + fmt.format(target), "yes" if met else "no")
+        table.add_row(
+            name, fmt.format(value), ("≥ " if higher else "≤ ") + fmt.format(target), "yes" if met else "no"
+        )
 
     row(f"offline run_batch frames/s ({off['frames']} frames)", off["fps"], 0.0, True)
-    row(f"distributed frames/s at --rate max ({thr['frames']} frames)", thr["fps"], TARGETS["throughput_fps"], True)
+    row(
+        f"distributed frames/s at --rate max ({thr['frames']} frames)",
+        thr["fps"],
+        TARGETS["throughput_fps"],
+        True,
+    )
     row("distributed / offline throughput", ratio, TARGETS["ratio"], True, "{:.2f}")
-    row(f"latency p50 ms at {hz:g} Hz ({lat['latency_count']} frames)", lat["latency_p50_ms"],
-        TARGETS["latency_p50_ms"], False, "{:.2f}")
+    row(
+        f"latency p50 ms at {hz:g} Hz ({lat['latency_count']} frames)",
+        lat["latency_p50_ms"],
+        TARGETS["latency_p50_ms"],
+        False,
+        "{:.2f}",
+    )
     row(f"latency p99 ms at {hz:g} Hz", lat["latency_p99_ms"], TARGETS["latency_p99_ms"], False, "{:.2f}")
     console.print(table)
     return result

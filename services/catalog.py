@@ -40,10 +40,14 @@ def resolve(name: str) -> tuple[type[ServiceSettings], type]:
 
 def run_service(name: str, **overrides: Any) -> None:
     """Run one service in this process until SIGINT/SIGTERM."""
+    import faulthandler
+    import signal
+
     from schemas.errors import MessageError
     from schemas.keys import Keys
     from services.stage import StageRuntime
 
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 <pid>`: stacks into the log
     settings_cls, stage_cls = resolve(name)
     settings = load_settings(settings_cls, **overrides)
     try:

@@ -118,15 +118,26 @@ class ProcessGroup:
                     f"{c.name} (pid {c.proc.pid}) exited with code {code}; log {c.log_path}:\n{c.tail()}"
                 )
 
+    def _force(self, child: Child, deadline_s: float) -> None:
+        """A child that ignored SIGINT: dump its threads' stacks into its log (SIGUSR1, faulthandler),
+        log the tail, SIGKILL it."""
+        with contextlib.suppress(ProcessLookupError):
+            child.proc.send_signal(signal.SIGUSR1)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            child.proc.wait(0.5)
+        log.warning(
+            "%s did not stop within %s s: SIGKILL; log tail:\n%s", child.name, deadline_s, child.tail(40)
+        )
+        child.proc.kill()
+        child.proc.wait(5)
+
     def stop(self, child: Child, deadline_s: float = 10.0) -> int | None:
         if child.proc.poll() is None:
             child.proc.send_signal(signal.SIGINT)
             try:
                 child.proc.wait(deadline_s)
             except subprocess.TimeoutExpired:
-                log.warning("%s did not stop within %s s: SIGKILL", child.name, deadline_s)
-                child.proc.kill()
-                child.proc.wait(5)
+                self._force(child, deadline_s)
         return child.proc.returncode
 
     def stop_all(self, deadline_s: float = 10.0) -> None:
@@ -139,11 +150,7 @@ class ProcessGroup:
             try:
                 c.proc.wait(max(0.1, t_end - time.monotonic()))
             except subprocess.TimeoutExpired:
-                log.warning(
-                    "%s did not stop within %s s: SIGKILL; log tail:\n%s", c.name, deadline_s, c.tail()
-                )
-                c.proc.kill()
-                c.proc.wait(5)
+                self._force(c, deadline_s)
 
 
 class Observer:

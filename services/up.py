@@ -192,27 +192,33 @@ def summarise(system: System, vehicles: list[str], elapsed_s: float) -> dict[str
 def print_summary(
     summary: dict[str, dict[str, Any]], console: Any, record: str | None, vehicles: list[str]
 ) -> None:
+    from rich.console import Console
     from rich.table import Table
 
     table = Table(title="hiermap up: summary")
-    cols = [
-        "frames",
-        "submaps",
-        "nodes",
-        "loops_confirmed",
-        "loops_opened",
-        "loops_rejected",
-        "relocalized_frames",
-        "frames_per_s",
-        "latency_p50_ms",
-        "latency_p99_ms",
-    ]
+    cols = {
+        "frames": "frames",
+        "submaps": "submaps",
+        "nodes": "nodes",
+        "loops_confirmed": "loops confirmed",
+        "loops_opened": "opened",
+        "loops_rejected": "rejected",
+        "relocalized_frames": "relocalized",
+        "frames_per_s": "frames/s",
+        "latency_p50_ms": "p50 ms",
+        "latency_p99_ms": "p99 ms",
+    }
     table.add_column("vehicle")
-    for col in cols:
-        table.add_column(col.replace("_", " "))
+    for title in cols.values():
+        table.add_column(title, justify="right")
     for v, s in summary.items():
         table.add_row(v, *[str(s[c]) for c in cols])
-    console.print(table)
-    if record:
-        for v in vehicles:
+    Console(stderr=True, width=max(120, console.width)).print(table)
+    for v, s in summary.items():
+        console.print(
+            f"{v}: {s['frames']} frames, {s['submaps']} submaps, {s['nodes']} nodes; loop closures found: "
+            f"{s['loops_confirmed']} confirmed ({s['loops_opened']} opened, {s['loops_rejected']} rejected); "
+            f"{s['relocalized_frames']} relocalized frames; {s['frames_per_s']} frames/s"
+        )
+        if record:
             console.print(f"{v}: recorded {record_path(record, v, vehicles)}")

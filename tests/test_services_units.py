@@ -93,9 +93,19 @@ def test_wire_rejects_wrong_schema_and_version_before_parsing() -> None:
     from schemas import messages as m
     from services import wire
 
-    label = m.Label(vehicle="ugv1", seq=3, submap_id=0, node_id=0, submap_shift=False, node_shift=False,
-                    shift_reason="", delta_app=0.0, delta_heading_rad=0.0, travelled_m=1.0,
-                    odom_pose=np.zeros(3))
+    label = m.Label(
+        vehicle="ugv1",
+        seq=3,
+        submap_id=0,
+        node_id=0,
+        submap_shift=False,
+        node_shift=False,
+        shift_reason="",
+        delta_app=0.0,
+        delta_heading_rad=0.0,
+        travelled_m=1.0,
+        odom_pose=np.zeros(3),
+    )
     payload, encoding = wire.encode(label)
     assert wire.decode(payload, encoding, m.Label) == label
     with pytest.raises(wire.WrongSchema, match="hiermap.Frame/1"):
@@ -133,13 +143,16 @@ def test_guard_rejects_other_vehicles_and_changed_sizes() -> None:
     ],
 )
 def test_cli_errors_are_one_line(args: list[str], message: str) -> None:
-    res = subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [sys.executable, "-m", "services.cli", *args], capture_output=True, text=True, timeout=60
+    )
     assert res.returncode == 2, res.stderr
     assert message in res.stderr and "Traceback" not in res.stderr
 
 
 def test_cli_help_teaches() -> None:
     for cmd in (["router"], ["service"], ["up"], ["query", "node"], ["status"], ["bench", "pipeline"]):
-        res = subprocess.run([sys.executable, "-m", "services.cli", *cmd, "--help"], capture_output=True,
-                             text=True, timeout=60)
+        res = subprocess.run(
+            [sys.executable, "-m", "services.cli", *cmd, "--help"], capture_output=True, text=True, timeout=60
+        )
         assert res.returncode == 0 and "Example" in res.stdout, (cmd, res.stdout[-300:])
