@@ -29,12 +29,14 @@ x-service: &service
     retries: 5
     start_period: 5s
 
+# ZENOH_CONFIG holds the credentials; HIERMAP_CONNECT repeats its endpoint for the services'
+# own --connect setting (which otherwise defaults to loopback)
 x-ugv1: &ugv1
   ZENOH_CONFIG: /etc/zenoh/ugv1.json5
-  HIERMAP_VEHICLE: ugv1
+  HIERMAP_CONNECT: tcp/router:7447
 x-ugv2: &ugv2
   ZENOH_CONFIG: /etc/zenoh/ugv2.json5
-  HIERMAP_VEHICLE: ugv2
+  HIERMAP_CONNECT: tcp/router:7447
 
 x-mounts: &mounts
   - ./zenoh:/etc/zenoh:ro
@@ -54,15 +56,15 @@ services:
   # ---------------------------------------------------------------- UAV: georeferenced top view
   uav1:
     <<: *service
-    command: ["service", "uav", "--vehicle", "uav1"]
+    # the georeferenced top view of the recording's world, cached for late joiners
+    command: ["service", "uav", "--vehicle", "uav1", "--recording", "${UAV_RECORDING:-/recordings/jungle.mcap}"]
     environment:
       ZENOH_CONFIG: /etc/zenoh/uav1.json5
-      HIERMAP_VEHICLE: uav1
-      HIERMAP_UAV_IMAGE: ${HIERMAP_UAV_IMAGE:-/recordings/jungle-uav.mcap}
+      HIERMAP_CONNECT: tcp/router:7447
     volumes: *mounts
     healthcheck:
       <<: *health
-      test: ["CMD", "hiermap", "status", "--vehicle", "uav1", "--service", "uav"]
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "uav1", "--service", "uav"]
 
   # ---------------------------------------------------------------- UGV 1
   ugv1-segmentation:
@@ -72,7 +74,7 @@ services:
     volumes: *mounts
     healthcheck:
       <<: *health
-      test: ["CMD", "hiermap", "status", "--vehicle", "ugv1", "--service", "segmentation"]
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv1", "--service", "segmentation"]
   ugv1-eigenspace:
     <<: *service
     command: ["service", "eigenspace", "--vehicle", "ugv1"]
@@ -80,7 +82,7 @@ services:
     volumes: *mounts
     healthcheck:
       <<: *health
-      test: ["CMD", "hiermap", "status", "--vehicle", "ugv1", "--service", "eigenspace"]
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv1", "--service", "eigenspace"]
   ugv1-bayes:
     <<: *service
     command: ["service", "bayes", "--vehicle", "ugv1"]
@@ -88,7 +90,7 @@ services:
     volumes: *mounts
     healthcheck:
       <<: *health
-      test: ["CMD", "hiermap", "status", "--vehicle", "ugv1", "--service", "bayes"]
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv1", "--service", "bayes"]
   ugv1-lcai:
     <<: *service
     command: ["service", "lcai", "--vehicle", "ugv1"]
@@ -96,24 +98,29 @@ services:
     volumes: *mounts
     healthcheck:
       <<: *health
-      test: ["CMD", "hiermap", "status", "--vehicle", "ugv1", "--service", "lcai"]
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv1", "--service", "lcai"]
   ugv1-recorder:
     <<: *service
-    command: ["service", "recorder", "--vehicle", "ugv1"]
-    environment:
-      <<: *ugv1
-      HIERMAP_JOURNAL: /var/lib/hiermap/ugv1.mcap
+    command: ["service", "recorder", "--vehicle", "ugv1", "--output", "/var/lib/hiermap/ugv1.mcap"]
+    environment: *ugv1
     volumes: *mounts
     healthcheck:
       <<: *health
-      test: ["CMD", "hiermap", "status", "--vehicle", "ugv1", "--service", "recorder"]
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv1", "--service", "recorder"]
   ugv1-ingest:
     <<: *service
-    # the replay starts once every stage of the vehicle is alive (nothing published is lost)
-    command: ["service", "ingest", "--vehicle", "ugv1"]
-    environment:
-      <<: *ugv1
-      HIERMAP_REPLAY: ${UGV1_RECORDING:-/recordings/jungle-ugv1.mcap}
+    # the replay starts once every stage of the vehicle is alive (healthy here, and --wait-for
+    # checks their liveliness itself), so nothing published is lost; flow-controlled by beliefs
+    command:
+      - service
+      - ingest
+      - --vehicle
+      - ugv1
+      - --replay
+      - ${UGV1_RECORDING:-/recordings/jungle.mcap}
+      - --wait-for
+      - segmentation,eigenspace,bayes,lcai,recorder
+    environment: *ugv1
     volumes: *mounts
     depends_on:
       router: {condition: service_started}
@@ -132,7 +139,7 @@ services:
     volumes: *mounts
     healthcheck:
       <<: *health
-      test: ["CMD", "hiermap", "status", "--vehicle", "ugv2", "--service", "segmentation"]
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv2", "--service", "segmentation"]
   ugv2-eigenspace:
     <<: *service
     command: ["service", "eigenspace", "--vehicle", "ugv2"]
@@ -140,7 +147,7 @@ services:
     volumes: *mounts
     healthcheck:
       <<: *health
-      test: ["CMD", "hiermap", "status", "--vehicle", "ugv2", "--service", "eigenspace"]
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv2", "--service", "eigenspace"]
   ugv2-bayes:
     <<: *service
     command: ["service", "bayes", "--vehicle", "ugv2"]
@@ -148,7 +155,7 @@ services:
     volumes: *mounts
     healthcheck:
       <<: *health
-      test: ["CMD", "hiermap", "status", "--vehicle", "ugv2", "--service", "bayes"]
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv2", "--service", "bayes"]
   ugv2-lcai:
     <<: *service
     command: ["service", "lcai", "--vehicle", "ugv2"]
@@ -156,23 +163,27 @@ services:
     volumes: *mounts
     healthcheck:
       <<: *health
-      test: ["CMD", "hiermap", "status", "--vehicle", "ugv2", "--service", "lcai"]
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv2", "--service", "lcai"]
   ugv2-recorder:
     <<: *service
-    command: ["service", "recorder", "--vehicle", "ugv2"]
-    environment:
-      <<: *ugv2
-      HIERMAP_JOURNAL: /var/lib/hiermap/ugv2.mcap
+    command: ["service", "recorder", "--vehicle", "ugv2", "--output", "/var/lib/hiermap/ugv2.mcap"]
+    environment: *ugv2
     volumes: *mounts
     healthcheck:
       <<: *health
-      test: ["CMD", "hiermap", "status", "--vehicle", "ugv2", "--service", "recorder"]
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv2", "--service", "recorder"]
   ugv2-ingest:
     <<: *service
-    command: ["service", "ingest", "--vehicle", "ugv2"]
-    environment:
-      <<: *ugv2
-      HIERMAP_REPLAY: ${UGV2_RECORDING:-/recordings/jungle-ugv2.mcap}
+    command:
+      - service
+      - ingest
+      - --vehicle
+      - ugv2
+      - --replay
+      - ${UGV2_RECORDING:-/recordings/jungle.mcap}
+      - --wait-for
+      - segmentation,eigenspace,bayes,lcai,recorder
+    environment: *ugv2
     volumes: *mounts
     depends_on:
       router: {condition: service_started}
@@ -188,7 +199,9 @@ services:
     <<: *service
     profiles: ["tools"]
     restart: "no"
-    command: ["status"]
+    command: ["status", "--connect", "tcp/router:7447"]
+    healthcheck:
+      disable: true
     environment:
       ZENOH_CONFIG: /etc/zenoh/operator.json5
     volumes:

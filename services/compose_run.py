@@ -162,22 +162,26 @@ class Supervisor:
             self.stop_all()
 
     def _result(self, ok: bool, message: str) -> RunResult:
+        """Stop everything first, so the result holds every process's final exit code."""
+        self.stop_all()
         return RunResult(ok, message, dict(self.exit_codes), dict(self.restarts))
 
     def stop_all(self, grace_s: float = 5.0) -> None:
-        """SIGTERM every process group we started (reverse start order), SIGKILL after `grace_s`."""
+        """SIGTERM every process group we started, SIGKILL those still running `grace_s` later."""
         procs = list(self.procs.items())[::-1]
         for _, proc in procs:
             if proc.poll() is None:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(proc.pid, signal.SIGTERM)
-        for name, proc in procs:
-            try:
-                proc.wait(timeout=grace_s)
-            except subprocess.TimeoutExpired:
+        deadline = time.monotonic() + grace_s
+        while any(p.poll() is None for _, p in procs) and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling the children's exit, bounded by the grace deadline
+        for _, proc in procs:
+            if proc.poll() is None:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+            proc.wait()
+        for name, proc in procs:
             if self.exit_codes.get(name) is None:
                 self.exit_codes[name] = proc.returncode
 
@@ -185,32 +189,35 @@ class Supervisor:
 class ScenarioWatcher:
     """The completion condition of a replay scenario, observed on the wire as one participant.
 
-    Subscribes (before any replay starts) to `<prefix>/*/frame` and `<prefix>/*/belief` and keeps the
-    highest seq of each per vehicle. `done(vehicles)` is true once, for every vehicle, a belief for
-    the last frame seq seen has arrived; the supervisor combines it with "every ingest exited 0".
+    Subscribes to `<prefix>/*/diag` and `<prefix>/*/belief`. The ingest service reports in its diag
+    `done=1` once its last frame was acknowledged, and `last_frame_seq`; the watcher checks that
+    itself: `done(vehicles)` is true once, for every vehicle, ingest said done and a belief with
+    seq >= that last frame seq was received by this observer.
     """
 
     def __init__(self, zenoh_config_path: str, prefix: str = "hiermap") -> None:
         self.config_path = zenoh_config_path
         self.prefix = prefix
-        self.frames: dict[str, int] = {}
+        self.last_frame: dict[str, int] = {}  # vehicle -> last frame seq, once its ingest is done
         self.beliefs: dict[str, int] = {}
-        self.rejected = 0
+        self.undecodable = 0
         self._session: Any = None
         self._lock = threading.Lock()
 
     def _on_sample(self, sample: Any) -> None:
         from schemas.codec import decode_any
 
-        parts = str(sample.key_expr).split("/")
         try:
-            seq = int(decode_any(sample.payload.to_bytes(), str(sample.encoding) or None).seq)
+            msg = decode_any(sample.payload.to_bytes())
         except Exception:  # a payload this observer cannot decode does not count
-            self.rejected += 1
+            self.undecodable += 1
             return
-        table = self.frames if parts[-1] == "frame" else self.beliefs
+        vehicle = str(sample.key_expr).split("/")[-2]
         with self._lock:
-            table[parts[-2]] = max(seq, table.get(parts[-2], -1))
+            if str(sample.key_expr).endswith("/belief"):
+                self.beliefs[vehicle] = max(int(msg.seq), self.beliefs.get(vehicle, -1))
+            elif getattr(msg, "service", None) == "ingest" and msg.counters.get("done") == 1:
+                self.last_frame[vehicle] = int(msg.counters["last_frame_seq"])
 
     def open(self, deadline_s: float) -> None:
         """Open the session, retrying until the router accepts or `deadline_s` (monotonic) passes."""
@@ -228,21 +235,25 @@ class ScenarioWatcher:
                 time.sleep(0.2)  # retry interval while waiting for the router, not a synchronization
         if self._session is None:
             raise ConfigError(f"compose-run: could not reach the router as the observer: {last}")
-        for suffix in ("frame", "belief"):
+        for suffix in ("diag", "belief"):
             self._session.declare_subscriber(f"{self.prefix}/*/{suffix}", self._on_sample)
 
     def done(self, vehicles: list[str]) -> bool:
         with self._lock:
-            return all(v in self.frames and self.beliefs.get(v, -1) >= self.frames[v] for v in vehicles)
+            return all(
+                v in self.last_frame and self.beliefs.get(v, -1) >= self.last_frame[v] for v in vehicles
+            )
 
     def summary(self) -> str:
         with self._lock:
+            names = sorted(set(self.beliefs) | set(self.last_frame))
             return (
                 ", ".join(
-                    f"{v}: last frame seq {self.frames[v]}, last belief seq {self.beliefs.get(v, 'none')}"
-                    for v in sorted(self.frames)
+                    f"{v}: replay done up to seq {self.last_frame.get(v, '-')}, "
+                    f"last belief seq {self.beliefs.get(v, '-')}"
+                    for v in names
                 )
-                or "no frames seen"
+                or "no beliefs seen"
             )
 
     def close(self) -> None:

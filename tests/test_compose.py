@@ -35,8 +35,11 @@ def test_deployed_file_parses_with_anchors_and_interpolation(monkeypatch: pytest
     monkeypatch.delenv("UGV2_RECORDING", raising=False)
     project = load_compose(DEPLOY)
     ingest = project.services["ugv1-ingest"]
-    assert ingest.environment["HIERMAP_REPLAY"] == "/recordings/other.mcap"  # ${VAR:-default}, VAR set
-    assert project.services["ugv2-ingest"].environment["HIERMAP_REPLAY"].startswith("/recordings/")
+    replay = ingest.command[ingest.command.index("--replay") + 1]
+    assert replay == "/recordings/other.mcap"  # ${VAR:-default} with VAR set
+    ugv2 = project.services["ugv2-ingest"].command
+    assert ugv2[ugv2.index("--replay") + 1] == "/recordings/jungle.mcap"  # ... and unset
+    assert ingest.environment["ZENOH_CONFIG"] == "/etc/zenoh/ugv1.json5"
     assert ingest.depends_on["ugv1-bayes"] == "service_healthy"  # override of the merged default
     assert project.services["ugv1-bayes"].depends_on == {"router": "service_started"}  # from the anchor
     assert project.services["router"].is_router
@@ -66,11 +69,17 @@ def test_plan_maps_router_endpoints_paths_and_configs(tmp_path: Path) -> None:
     cconf = json.loads(Path(bayes.env["ZENOH_CONFIG"]).read_text())
     assert cconf["connect"]["endpoints"] == [f"tcp/127.0.0.1:{port}"]
     assert cconf["transport"]["auth"]["usrpwd"]["user"] == "ugv1"
-    assert by_name["ugv1-recorder"].env["HIERMAP_JOURNAL"] == str(
-        tmp_path / "volumes" / "journals" / "ugv1.mcap"
-    )
-    assert by_name["ugv1-ingest"].env["HIERMAP_REPLAY"].startswith(str(REPO / "recordings") + "/")
-    assert bayes.healthcheck is not None and bayes.healthcheck[3:5] == ["status", "--vehicle"]
+    assert bayes.env["HIERMAP_CONNECT"] == f"tcp/127.0.0.1:{port}"
+    assert by_name["ugv1-recorder"].argv[-1] == str(tmp_path / "volumes" / "journals" / "ugv1.mcap")
+    ingest = by_name["ugv1-ingest"].argv
+    assert ingest[ingest.index("--replay") + 1].startswith(str(REPO / "recordings") + "/")
+    assert bayes.healthcheck is not None and bayes.healthcheck[3:] == [
+        "healthcheck",
+        "--vehicle",
+        "ugv1",
+        "--service",
+        "bayes",
+    ]
     assert all(p.cwd == str(REPO) for p in plans)
 
 

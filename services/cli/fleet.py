@@ -26,8 +26,8 @@ _HELP = (
     "docs/deploy.md): tcp/router:7447 becomes tcp/127.0.0.1:<free port>, bind mounts become repo "
     "paths, named volumes fresh directories, Zenoh configs are rewritten copies.\n\n"
     "Services start in depends_on order (healthchecks honoured) and restart by their restart policy. "
-    "Complete when every `service ingest` exited 0 and, observed with the credentials of the "
-    "x-hiermap.observer service, a belief for the last replayed frame of every vehicle arrived "
+    "Complete when every `service ingest` reported its replay done and, observed with the credentials "
+    "of the x-hiermap.observer service, a belief for its last frame arrived "
     "(with --exit-code-from: when that service exits 0). Exit 0 when complete; otherwise exit 2 "
     "naming the failing service with its last log lines. Every process is stopped at the end.\n\n"
     "Example:  hiermap compose-run deploy/docker-compose.yml --timeout 300"
@@ -97,13 +97,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             if watcher is not None and name in routers:
                 watcher.open(time.monotonic() + 30)
 
-        def complete() -> bool:
-            codes = supervisor.exit_codes
-            return (
-                watcher is not None
-                and all(codes.get(n) == 0 for n in ingests)
-                and watcher.done(sorted(v for v in ingests.values() if v))
-            )
+        vehicles = sorted(v for v in ingests.values() if v)
+
+        def complete() -> bool:  # ingest keeps serving its history after the replay: it never exits
+            return watcher is not None and watcher.done(vehicles)
 
         supervisor = Supervisor(
             plans, base / "logs", timeout_s=timeout, exit_code_from=exit_code_from, on_started=started
@@ -123,3 +120,35 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         if not result.ok:
             raise ComposeRunError(f"compose-run failed: {result.message}")
         typer.echo(f"compose-run: complete ({result.message})")
+
+    @app.command("healthcheck")
+    def healthcheck(
+        service: str = typer.Option(..., "--service", help="Service name (ingest, bayes, uav, ...)."),
+        vehicle: str = typer.Option(..., "--vehicle", help="Vehicle (or UAV) the service runs for."),
+        prefix: str = typer.Option("hiermap", "--prefix", help="Key prefix."),
+        timeout: float = typer.Option(3.0, "--timeout", min=0.1, help="Seconds to wait for the token."),
+    ) -> None:
+        """Exit 0 if the service holds its liveliness token <prefix>/<vehicle>/alive/<service>, else 1.
+
+        The container healthcheck of deploy/docker-compose.yml (and of `hiermap compose-run`). The
+        Zenoh session comes from $ZENOH_CONFIG (or HIERMAP_CONNECT), i.e. the container's own
+        credentials.
+
+        Example:  ZENOH_CONFIG=deploy/zenoh/ugv1.json5 hiermap healthcheck --vehicle ugv1 --service bayes
+        """
+        import os
+
+        from schemas.keys import Keys, check_name
+        from services.session import open_session, zenoh_config
+
+        key = (
+            f"{Keys(prefix=prefix, vehicle=check_name(vehicle)).base}/alive/{check_name(service, 'service')}"
+        )
+        conf = zenoh_config(
+            connect=None if os.environ.get("ZENOH_CONFIG") else os.environ.get("HIERMAP_CONNECT")
+        )
+        with open_session(conf) as session:
+            alive = any(r.ok is not None for r in session.liveliness().get(key, timeout=timeout))
+        typer.echo(f"{key}: {'alive' if alive else 'not alive'}")
+        if not alive:
+            raise typer.Exit(1)
