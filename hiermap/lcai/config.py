@@ -40,7 +40,9 @@ class LcaiConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     # energy
-    epsilon: float = Field(0.05, ge=0, description="ε: weight of the mapping energy E_M (§4.5.7)")
+    epsilon: float = Field(
+        0.25, ge=0, description="ε: weight of E_M (thesis 0.05 in its units; see docs/lcai.md)"
+    )
     sigma_px: float = Field(1.5, gt=0, description="σ_p of the Gaussian match residual, pixels (eq 4.34)")
     outlier_ratio: float = Field(0.2, gt=0, lt=1, description="ε of eq 4.34: uniform outlier share")
     n_points: int = Field(48, ge=4, description="N_p pixels sampled per submap (eq 4.36)")
@@ -55,15 +57,21 @@ class LcaiConfig(BaseModel):
         "register",
         description="pose relation a loop implies: 'register' aligns both clouds, 'coincide' = same origin",
     )
+    loop_max_cost: float = Field(
+        0.7, gt=0, description="drop a loop whose cloud registration has a higher mean cost (no overlap)"
+    )
     loop_window_m: float = Field(6.0, gt=0, description="search window of the loop-relation registration")
     loop_window_rad: float = Field(0.35, gt=0, description="heading window of the loop-relation registration")
     min_coverage: float = Field(
         0.5, ge=0, le=1, description="least share of points that must fall in the image"
     )
+    crop_margin_m: float = Field(
+        40.0, ge=0, description="work on the image around the chain ± this (0 = all)"
+    )
     edge_method: Literal["canny", "gradient"] = Field(
         "gradient", description="edge map: Canny or |∇I|² (4.39)"
     )
-    blur_px: float = Field(3.0, ge=0, description="Gaussian blur of the image before edge detection")
+    blur_px: float = Field(2.0, ge=0, description="Gaussian blur of the image before edge detection")
     # genetic algorithm
     population: int = Field(150, ge=4)
     generations: int = Field(350, ge=1)

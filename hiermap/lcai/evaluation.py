@@ -152,6 +152,7 @@ def evaluate(
     lcai = optimize(conf, clouds, image, cfg)
     t_lcai = time.perf_counter() - t
     z = lcai.loop_rel
+    conf = with_loops(conf, lcai.loops_used)  # the peers get the same (overlap-checked) loops
     if "mapping_only" in methods:
         t = time.perf_counter()
         put("mapping_only", mapping_only(conf, z, peer_cfg), time.perf_counter() - t)

@@ -127,29 +127,36 @@ def nearest(field: np.ndarray, uv: np.ndarray, outside: float) -> np.ndarray:
     return np.where(inside, field.reshape(-1)[flat], outside)
 
 
-def edge_map(image: GeoImage, method: str = "canny", blur_px: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Edges of I: (binary (H, W) bool edge pixels, f (H, W) float64 in [0, 1], high at edges).
+def _canny(gray: np.ndarray) -> np.ndarray:
+    g8 = np.clip(gray * 255.0, 0, 255).astype(np.uint8)
+    gx = cv2.Sobel(g8, cv2.CV_16S, 1, 0)
+    gy = cv2.Sobel(g8, cv2.CV_16S, 0, 1)
+    mag = np.hypot(gx.astype(np.float32), gy.astype(np.float32))
+    nz = mag[mag > 0]
+    hi = max(float(np.percentile(nz, 90)), 0.3 * float(nz.max())) if nz.size else 1.0
+    return cv2.Canny(gx, gy, 0.4 * hi, hi, L2gradient=True) > 0
 
-    canny: cv2.Canny on the blurred grey image (thresholds from the median, the usual 0.66/1.33 rule),
-    f = the edge pixels blurred by a 1-pixel Gaussian. gradient: f = |∇I|² normalized (eq 4.39),
-    edges = f > 0.1.
+
+def edge_map(
+    image: GeoImage, method: str = "gradient", blur_px: float = 3.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Edges of I: (thin edge pixels (H, W) bool, f (H, W) float64 in [0, 1], high at edges).
+
+    The image is blurred by `blur_px` (scale selection: texture finer than that is not structure).
+    Thin edges (for the match cost's distance image) are Canny's on the blurred image, thresholds
+    from the gradient distribution (high = max(90th percentile, 0.3 × max), low = 0.4 × high): only
+    the strongest structure (road borders, building outlines) survives, not vegetation texture.
+    f (for the GVF): "gradient" = |∇I|² normalized (eq 4.39), "canny" = the Canny pixels blurred by 1 pixel.
     """
     gray = to_gray(image)
     if blur_px > 0:
         gray = cv2.GaussianBlur(gray, (0, 0), blur_px)
+    edges = _canny(gray)
     if method == "canny":
-        g8 = np.clip(gray * 255.0, 0, 255).astype(np.uint8)
-        gx = cv2.Sobel(g8, cv2.CV_32F, 1, 0)
-        gy = cv2.Sobel(g8, cv2.CV_32F, 0, 1)
-        mag = np.hypot(gx, gy)
-        nz = mag[mag > 0]
-        hi = float(np.percentile(nz, 90)) if nz.size else 1.0
-        edges = cv2.Canny(gx.astype(np.int16), gy.astype(np.int16), 0.4 * hi, hi, L2gradient=True) > 0
         f = cv2.GaussianBlur(edges.astype(np.float32), (0, 0), 1.0).astype(np.float64)
     elif method == "gradient":
         gy, gx = np.gradient(gray.astype(np.float64))
         f = gx * gx + gy * gy
-        edges = f > 0.1 * f.max()
     else:
         raise LcaiError(f"edge_method={method!r}: use 'canny' or 'gradient'")
     fmax = f.max()
@@ -172,3 +179,18 @@ def match_cost_image(dist_px: np.ndarray, sigma_px: float, outlier_ratio: float)
     """
     g = np.exp(-(dist_px.astype(np.float64) ** 2) / (2.0 * sigma_px**2))
     return (-np.log((1.0 - outlier_ratio) * g + outlier_ratio)).astype(np.float32)
+
+
+def crop_to(image: GeoImage, xy_m: np.ndarray, margin_m: float) -> GeoImage:
+    """The part of the image around world points (k, 2) plus `margin_m` (georeference kept exact)."""
+    uv = world_to_pixel(image, np.asarray(xy_m, dtype=float).reshape(-1, 2))
+    h, w = image.pixels.shape[:2]
+    pad = margin_m / image.m_per_px
+    c0 = int(max(0, np.floor(uv[:, 0].min() - pad)))
+    c1 = int(min(w, np.ceil(uv[:, 0].max() + pad) + 1))
+    r0 = int(max(0, np.floor(uv[:, 1].min() - pad)))
+    r1 = int(min(h, np.ceil(uv[:, 1].max() + pad) + 1))
+    if c1 - c0 < 8 or r1 - r0 < 8 or (c0 == 0 and r0 == 0 and c1 == w and r1 == h):
+        return image
+    origin = pixel_to_world(image, np.array([float(c0), float(r0)]))
+    return GeoImage(image.pixels[r0:r1, c0:c1], origin, image.m_per_px, image.rotation_rad, image.source)

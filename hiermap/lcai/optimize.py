@@ -18,7 +18,14 @@ from hiermap.lcai.config import LcaiConfig, LcaiError
 from hiermap.lcai.energy import EnergyModel, sample_clouds
 from hiermap.lcai.ga import GeneticAlgorithm
 from hiermap.lcai.gvf import gvf
-from hiermap.lcai.image import distance_px, edge_map, match_cost_image, validate_image, world_to_pixel
+from hiermap.lcai.image import (
+    crop_to,
+    distance_px,
+    edge_map,
+    match_cost_image,
+    validate_image,
+    world_to_pixel,
+)
 from hiermap.lcai.poses import relative, transform_points
 from hiermap.lcai.register import loop_relation
 from hiermap.lcai.snake import Snake
@@ -47,6 +54,7 @@ class LcaiResult:
     config: LcaiConfig
     loop_rel: np.ndarray
     reason: str = ""
+    loops_used: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
     ga_generations: int = 0
     snake_iterations: int = 0
     extra: dict = field(default_factory=dict)
@@ -143,14 +151,19 @@ def build_model(
         z = np.zeros((loop_idx.shape[0], 3))
     else:
         z = np.zeros((loop_idx.shape[0], 3))
+        keep = np.ones(loop_idx.shape[0], bool)
         for k, (i, j) in enumerate(loop_idx):
-            z[k], _ = loop_relation(
+            z[k], cost_k = loop_relation(
                 clouds[i],
                 clouds[j],
                 relative(poses0[i], poses0[j]),
                 window_m=cfg.loop_window_m,
                 window_rad=cfg.loop_window_rad,
             )
+            keep[k] = cost_k <= cfg.loop_max_cost
+            if not keep[k]:
+                log.warning("loop (%d, %d) dropped: the clouds do not overlap (mean cost %.2f)", i, j, cost_k)
+        loop_idx, z = loop_idx[keep], z[keep]
     samples, smask = sample_clouds(clouds, cfg.n_points, cfg.seed)
     info = np.linalg.inv(np.asarray(config.rel_cov, dtype=float))
     model = EnergyModel(
@@ -225,6 +238,11 @@ def optimize(
         )
     seconds: dict[str, float] = {}
     t = time.perf_counter()
+    if cfg.crop_margin_m > 0:  # GVF and edges only where the chain can go
+        world_pts = np.concatenate(
+            [transform_points(poses0[s], c) for s, c in enumerate(clouds) if c.shape[0]]
+        )
+        image = crop_to(image, np.concatenate([world_pts, poses0[:, :2]]), cfg.crop_margin_m)
     model, f, dist = build_model(config, clouds, image, cfg, loop_rel)
     z = model.loop_rel
     seconds["prepare"] = time.perf_counter() - t
@@ -263,8 +281,11 @@ def optimize(
         poses, snake_E, snake_it = sn.poses, sn.energies, sn.iterations
     if not np.all(np.isfinite(poses)):
         raise LcaiError("optimize: the optimized poses are not finite; check rel_cov and the image scale")
+    ids = np.asarray(config.submap_ids, dtype=np.int64).reshape(-1)
+    loops_used = ids[model.loop_idx].reshape(-1, 2)
     final = replace(
         config,
+        loops=loops_used,
         poses=poses,
         rel=relative(poses[:-1], poses[1:]),
         version=config.version + 1,
@@ -283,6 +304,7 @@ def optimize(
         seconds,
         cfg,
         z,
+        loops_used=loops_used,
         ga_generations=ga_gens,
         snake_iterations=snake_it,
     )

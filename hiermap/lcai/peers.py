@@ -34,7 +34,7 @@ class PeerConfig(BaseModel):
     sigma_px: float = 1.5
     outlier_ratio: float = 0.2
     edge_method: str = "canny"
-    blur_px: float = 1.0
+    blur_px: float = 2.0
 
 
 def _gtsam():

@@ -148,17 +148,24 @@ class Snake:
         it = 0
         while it < cfg.snake_iterations:
             it += 1
-            delta = self._step(poses, step)
-            trial = poses + delta
-            trial[:, 2] = wrap_angle(trial[:, 2])
-            Et = float(self.model.total(trial))
+            accepted = False
+            trial_step = step
+            for _ in range(4):  # backtracking within the iteration
+                delta = self._step(poses, trial_step)
+                trial = poses + delta
+                trial[:, 2] = wrap_angle(trial[:, 2])
+                Et = float(self.model.total(trial))
+                if np.isfinite(Et) and Et < E:
+                    accepted = True
+                    break
+                trial_step *= 0.5
             move = float(np.max(np.hypot(delta[:, 0], delta[:, 1]) + np.abs(delta[:, 2]) * rad))
-            if np.isfinite(Et) and Et < E:
+            if accepted:
                 poses, E = trial, Et
                 energies.append(E)
             else:
-                step *= 0.5  # overshoot: the forces balance within this step; take smaller ones
-            if move < tol_m or step * cfg.snake_step_px < cfg.snake_tol_px:
+                step *= 0.5  # the forces balance within this step: continue with smaller ones
+            if (accepted and move < tol_m) or step * cfg.snake_step_px < cfg.snake_tol_px:
                 log.info("snake: balance after %d iterations (E=%.3f)", it, E)
                 break
         return SnakeResult(poses, np.array(energies), it)

@@ -89,7 +89,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         json_out: Path | None = typer.Option(None, "--json", help="Write all results to this JSON file."),
         plots: Path | None = typer.Option(None, "--plots", help="Directory for the figures."),
         vehicle: str | None = typer.Option(None, "--vehicle", help="Vehicle (default: the only one)."),
-        epsilon: float = typer.Option(0.05, "--epsilon", min=0.0, help="Weight ε of the mapping energy."),
+        epsilon: float = typer.Option(0.25, "--epsilon", min=0.0, help="Weight ε of the mapping energy."),
         min_submap_m: float = typer.Option(
             40.0, "--min-submap-m", min=1.0, help="Shortest submap (m); the thesis has ≈60 m submaps."
         ),
@@ -111,6 +111,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         study: bool = typer.Option(False, "--study", help="Also run the ε study on blurred/coarser images."),
         limit: int | None = typer.Option(None, "--limit", min=2, help="Only the first N frames."),
         seed: int = typer.Option(0, "--seed", help="GA seed."),
+        population: int = typer.Option(150, "--population", min=4, help="GA population (thesis 150)."),
+        generations: int = typer.Option(350, "--generations", min=1, help="GA generations (thesis 350)."),
     ) -> None:
         from rich.progress import Progress
 
@@ -170,7 +172,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                 pairs = loop_pairs_from_ground_truth(frames, labels)
                 source = "truth"
             bar.update(task, description=f"LCAI + peers on {labels[-1].submap_id + 1} submaps")
-            cfg = LcaiConfig(epsilon=epsilon, seed=seed)
+            cfg = LcaiConfig(epsilon=epsilon, seed=seed, population=population, generations=generations)
             ev = evaluate(frames, labels, image, cfg, loops=pairs)
         rows = [
             {"method": k, "rms_m": r.rms_m, "rms_px": r.rms_m / image.m_per_px, "seconds": r.seconds}

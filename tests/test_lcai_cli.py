@@ -1,0 +1,73 @@
+"""Smoke tests of `hiermap eval-lcai` and `hiermap bench lcai --help` on a tiny synthetic recording."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hiermap.lcai.synthetic import SyntheticWorldConfig, make_world
+
+
+@pytest.fixture(scope="module")
+def tiny_recording(tmp_path_factory) -> Path:
+    from schemas.recording import RecordingWriter
+
+    w = make_world(SyntheticWorldConfig(blocks=(2, 2), step_m=0.8, seed=2))
+    path = tmp_path_factory.mktemp("lcai") / "tiny.mcap"
+    with RecordingWriter(path, foxglove=False) as rec:
+        for f in w.frames:
+            rec.write_frame(f)
+        rec.write_image(w.image)
+    return path
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args], capture_output=True, text=True, timeout=600
+    )
+
+
+def test_eval_lcai_smoke(tiny_recording: Path, tmp_path: Path) -> None:
+    out = tmp_path / "r.json"
+    res = _cli(
+        "eval-lcai",
+        str(tiny_recording),
+        "--json",
+        str(out),
+        "--plots",
+        str(tmp_path / "plots"),
+        "--min-submap-m",
+        "12",
+        "--population",
+        "40",
+        "--generations",
+        "30",
+    )
+    assert res.returncode == 0, res.stderr
+    data = json.loads(out.read_text())
+    for key in ("odometry", "mapping_only", "kummerle", "appearance_only", "lcai_ga", "lcai"):
+        assert data["methods"][key]["rms_m"] >= 0 and "seconds" in data["methods"][key]
+    assert data["methods"]["lcai"]["rms_m"] < data["methods"]["odometry"]["rms_m"]
+    assert (tmp_path / "plots" / "lcai_configurations.png").stat().st_size > 0
+    assert "lcai" in res.stdout
+
+
+def test_eval_lcai_bad_input_is_one_line_error(tmp_path: Path) -> None:
+    bad = tmp_path / "not.mcap"
+    bad.write_bytes(b"garbage")
+    res = _cli("eval-lcai", str(bad))
+    assert res.returncode == 2
+    assert res.stderr.startswith("error:") and "Traceback" not in res.stderr
+    res = _cli("eval-lcai", str(bad), "--loops", "sometimes")
+    assert res.returncode == 2 and "--loops" in res.stderr
+
+
+def test_bench_lcai_help_and_bad_sizes() -> None:
+    res = _cli("bench", "lcai", "--help")
+    assert res.returncode == 0 and "GVF" in res.stdout
+    res = _cli("bench", "lcai", "--sizes", "abc")
+    assert res.returncode == 2 and "--sizes" in res.stderr
