@@ -156,3 +156,39 @@ def test_cli_help_teaches() -> None:
             [sys.executable, "-m", "services.cli", *cmd, "--help"], capture_output=True, text=True, timeout=60
         )
         assert res.returncode == 0 and "Example" in res.stdout, (cmd, res.stdout[-300:])
+
+
+def test_the_wire_carries_every_field_the_stages_pass_each_other() -> None:
+    """The distributed outputs can only equal the offline ones if every core field a stage hands to
+    the next survives `from_core` → codec → `to_core` (a field the wire drops changes the result)."""
+    import dataclasses
+    from pathlib import Path
+
+    from hiermap.pipeline import HierMapper
+    from schemas import codec
+    from schemas import messages as m
+    from schemas.recording import read_frames
+
+    rec = Path(__file__).resolve().parents[1] / "recordings" / "aces.mcap"
+    mapper = HierMapper()
+    lost: set[str] = set()
+    for frame in list(read_frames(rec))[:120]:
+        out = mapper.step(frame)
+        pairs = [
+            (frame, m.Frame),
+            (out.label, m.Label),
+            (out.eigenframe, m.EigenFrame),
+            (out.belief, m.Belief),
+        ]
+        pairs += [(out.model, m.EigenModel)] if out.model is not None else []
+        pairs += [(e, m.LoopEvent) for e in out.loop_events]
+        for core, cls in pairs:
+            back = codec.decode(codec.encode(cls.from_core(core)), cls).to_core()
+            for f in dataclasses.fields(core):
+                a, b = getattr(core, f.name), getattr(back, f.name)
+                same = (a is None and b is None) or (
+                    a is not None and b is not None and np.array_equal(np.asarray(a), np.asarray(b))
+                )
+                if not same and f.name != "vehicle":
+                    lost.add(f"{type(core).__name__}.{f.name}")
+    assert not lost, f"fields changed or dropped by the wire: {sorted(lost)}"
