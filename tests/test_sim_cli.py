@@ -79,6 +79,7 @@ def test_osm_world_recording_carries_the_attribution(tmp_path: Path) -> None:
         (["--world", "osm"], "--world osm needs --osm"),
         (["--image-offset-m", "3"], "--image-offset-m"),
         (["--image-m-per-px", "-1"], "image.m_per_px=-1.0"),
+        (["--image-m-per-px", "0.06"], "raise m_per_px"),
         (["--config", "/nonexistent/cfg.json"], "--config"),
         (["--osm", "/nonexistent/x.osm.gz"], "does not exist"),
     ],

@@ -17,11 +17,13 @@ import math
 import cv2
 import numpy as np
 
+from hiermap.errors import ConfigError
 from hiermap.sim.config import ImageConfig
 from hiermap.sim.world import World
 from hiermap.types import GeoImage
 
 _SHIFT = 4  # cv2 sub-pixel bits
+_MAX_PIXELS = 40_000_000
 
 
 class _Canvas:
@@ -109,6 +111,11 @@ def render_image(
     """
     b = np.asarray(bounds_xy_m, np.float64) + np.array([-1, -1, 1, 1]) * cfg.margin_m
     cv = _Canvas(b, cfg.m_per_px)
+    if cv.w * cv.h > _MAX_PIXELS:
+        raise ConfigError(
+            f"image.m_per_px={cfg.m_per_px}: the image would be {cv.w} x {cv.h} px (> {_MAX_PIXELS:,}); "
+            "raise m_per_px"
+        )
     if world.kind == "osm":
         pix = _roadmap_pixels(world, cv, road_width_m or 2 * world.road_half_width_m)
     else:
