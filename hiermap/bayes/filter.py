@@ -137,7 +137,8 @@ class TopologicalFilter:
                                    cfg.var_floor)
             rows = np.searchsorted(m.submap_ids, self._tables(n)[3])
             ll_nodes = ll_sub[rows]
-            if cfg.node_appearance and m.node_means is not None and len(m.node_ids) >= n:
+            if (cfg.node_appearance and m.node_means is not None and len(m.node_ids) >= n
+                    and int(m.node_ids[n - 1]) == n - 1):  # node rows are node ids 0..
                 ll_nodes = submap_loglik(eig.w, m.node_means[:n], m.submap_spreads[rows],
                                          cfg.observation_model, cfg.var_floor)
             if cfg.unmapped_model == "recent" and len(m.submap_ids) > 0:
