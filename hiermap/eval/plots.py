@@ -2,9 +2,9 @@
 
 * `plot_pr_curves` — PR curves of every method, one panel per radius (node level, and frame level
   dashed), the protocol of method.md §7;
-* `plot_trajectory` — the ground-truth trajectory with our claimed loop closures: true positives
-  green, false positives red (a line from the query to the nearest frame of the named node), missed
-  revisits orange;
+* `plot_trajectory` — the ground-truth trajectory with our claimed loop closures at an operating
+  point (the F1max threshold): true positives green, false positives red (a line from the query to
+  the nearest frame of the named node), missed revisits orange;
 * `plot_posterior` — belief over node ids against frame (like thesis Figs 3.26–3.36): an image of
   the recorded top-k posterior, the T^0 mass as the bottom row (id −1), and the nodes that hold a
   ground-truth match of each frame as white dots.
@@ -68,13 +68,15 @@ def plot_pr_curves(
 
 
 def plot_trajectory(
-    gt: GroundTruth, matches: Matches, nodes: np.ndarray, path: str | Path, title: str = ""
+    gt: GroundTruth, matches: Matches, nodes: np.ndarray, path: str | Path, title: str = "",
+    threshold: float = -np.inf,
 ) -> Path:
-    """Ground truth with our claims (node-level `matches`) coloured by correctness."""
+    """Ground truth with the claims of `matches` (node level) at confidence >= threshold, coloured
+    by correctness (pass the F1max threshold to show the best operating point)."""
     plt = _plt()
     xy = gt.poses[:, :2]
     ok = correct_mask(gt, matches, nodes)
-    claimed = matches.target >= 0
+    claimed = (matches.target >= 0) & (matches.score >= threshold)
     fig, ax = plt.subplots(figsize=(8, 8))
     ax.plot(xy[:, 0], xy[:, 1], "-", color="0.6", lw=0.8, label="ground truth")
     for t in np.flatnonzero(claimed):
@@ -83,7 +85,7 @@ def plot_trajectory(
             continue
         j = members[np.argmin(np.hypot(*(xy[members] - xy[t]).T))]
         color = "tab:green" if ok[t] else "tab:red"
-        ax.plot([xy[t, 0], xy[j, 0]], [xy[t, 1], xy[j, 1]], "-", color=color, lw=0.7, alpha=0.6)
+        ax.plot([xy[t, 0], xy[j, 0]], [xy[t, 1], xy[j, 1]], "-", color=color, lw=0.5, alpha=0.5)
     ax.scatter(*xy[claimed & ok].T, s=9, c="tab:green", label=f"true positive ({int((claimed & ok).sum())})")
     ax.scatter(*xy[claimed & ~ok].T, s=9, c="tab:red", label=f"false positive ({int((claimed & ~ok).sum())})")
     missed = gt.revisit & ~(claimed & ok)
@@ -91,7 +93,7 @@ def plot_trajectory(
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(title or f"loop closures at r = {gt.radius_m:g} m (all claims)")
+    ax.set_title(title or f"loop closures at r = {gt.radius_m:g} m, confidence >= {threshold:.3g}")
     ax.legend(fontsize=8, loc="best")
     ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -52,6 +52,16 @@ class PRCurve:
         return float(f1.max()) if len(f1) else 0.0
 
     @property
+    def f1_max_threshold(self) -> float:
+        """The confidence threshold at which F1 is largest (+inf when nothing is claimed)."""
+        p, r = self.precision, self.recall
+        if not len(p):
+            return float("inf")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f1 = np.where(p + r > 0, 2 * p * r / (p + r), 0.0)
+        return float(self.thresholds[int(np.argmax(f1))])
+
+    @property
     def pr_auc(self) -> float:
         if not len(self.recall):
             return 0.0

@@ -58,21 +58,22 @@ def column_shift_distance(q: np.ndarray, c: np.ndarray, shifts: np.ndarray) -> f
 
     Columns non-empty in both scans contribute 1 − cos; a column non-empty in only one of them
     contributes 1 (the 2D adaptation: a 180° scan shifted against another must not score well on a
-    sliver of overlap); columns empty in both are skipped.
+    sliver of overlap); columns empty in both are skipped. All shifts at once: (n_shifts, n_sectors).
     """
-    qn = np.linalg.norm(q, axis=0)
-    best = 1.0
-    for s in shifts:
-        cs = np.roll(c, int(s), axis=1)
-        cn = np.linalg.norm(cs, axis=0)
-        both = (qn > 0) & (cn > 0)
-        either = int(((qn > 0) | (cn > 0)).sum())
-        if not both.any():
-            continue
-        cos = (q[:, both] * cs[:, both]).sum(axis=0) / (qn[both] * cn[both])
-        d = (float(np.sum(1.0 - cos)) + (either - int(both.sum()))) / either
-        best = min(best, d)
-    return best
+    n_s = q.shape[1]
+    idx = (np.arange(n_s)[None, :] - np.asarray(shifts)[:, None]) % n_s  # np.roll(c, s)[:, j] = c[:, j - s]
+    cs = c[:, idx]  # (rings, n_shifts, sectors)
+    qn = np.linalg.norm(q, axis=0)  # (sectors,)
+    cn = np.linalg.norm(cs, axis=0)  # (n_shifts, sectors)
+    both = (qn[None, :] > 0) & (cn > 0)
+    either = ((qn[None, :] > 0) | (cn > 0)).sum(axis=1)
+    dots = np.einsum("rj,rkj->kj", q, cs)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.where(both, dots / (qn[None, :] * cn), 0.0)
+    n_both = both.sum(axis=1)
+    d = (np.where(both, 1.0 - cos, 0.0).sum(axis=1) + (either - n_both)) / np.maximum(either, 1)
+    d = np.where(n_both > 0, d, 1.0)
+    return float(min(d.min(), 1.0))
 
 
 class ScanContextPeer:

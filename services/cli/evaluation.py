@@ -153,9 +153,11 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:  # noqa: ARG001 - no
             name = recording.stem
             made = [plot_pr_curves(curves, plots / "pr_curves.png", title=name)]
             r0 = min(ev.gt)
+            thr = ev.scores[r0]["node"]["hiermap"].curve.f1_max_threshold
             made.append(plot_trajectory(ev.gt[r0], ev.matches["node"]["hiermap"], ev.nodes,
-                                        plots / "trajectory_loops.png",
-                                        title=f"{name}: our loop closures at r = {r0:g} m"))
+                                        plots / "trajectory_loops.png", threshold=thr,
+                                        title=f"{name}: our loop closures at r = {r0:g} m, F1max operating "
+                                              f"point (confidence >= {thr:.3g})"))
             made.append(plot_posterior(run.beliefs, ev.gt[r0], ev.nodes, plots / "posterior.png",
                                        title=f"{name}: posterior over nodes (top-k)"))
             console.print("plots -> " + ", ".join(str(p) for p in made))
