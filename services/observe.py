@@ -37,6 +37,29 @@ def query_node(vehicle: str, prefix: str, connect: str, timeout_s: float = 5.0) 
     )
 
 
+def history(
+    session: zenoh.Session,
+    selector_key: str,
+    key: str,
+    first: int | None = None,
+    last_seq: int | None = None,
+    newest: int | None = None,
+    timeout_s: float = 30.0,
+) -> list[Any]:
+    """Messages of `key` journaled by the recorder (`selector_key` = `<p>/<v>/query/history`), in seq
+    order. Every reply comes on the same key, so the query must not consolidate (ConsolidationMode.NONE)."""
+    params = [f"key={key}"] + [
+        f"{n}={v}" for n, v in (("from", first), ("to", last_seq), ("last", newest)) if v is not None
+    ]
+    out = []
+    for reply in session.get(
+        f"{selector_key}?{';'.join(params)}", consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s
+    ):
+        if reply.ok is not None:
+            out.append(codec.decode_any(reply.ok.payload.to_bytes(), str(reply.ok.encoding)))
+    return out
+
+
 def collect_status(session: zenoh.Session, prefix: str, timeout_s: float = 2.0) -> dict[str, dict[str, Any]]:
     """{"<vehicle>/<service>": {"alive": bool, "diag": Diagnostics | None}}."""
     out: dict[str, dict[str, Any]] = {}

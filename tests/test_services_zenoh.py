@@ -94,13 +94,18 @@ def test_rate_max_equals_offline_and_serves_late_joiners(tmp_path, offline_refer
             assert status[f"ugv1/{name}"]["alive"]
         assert status["ugv1/bayes"]["counters"]["processed"] == limit
         assert status["ugv1/ingest"]["counters"]["done"] == 1
+        # the lcai map query: the unoptimized chain over every submap so far
+        config = system.observer.latest("hiermap/ugv1/query/map")
+        n_submaps = ref["label"][-1].submap_id + 1
+        assert np.array_equal(config.submap_ids, np.arange(n_submaps)) and config.rel.shape == (
+            n_submaps - 1,
+            3,
+        )
         # history range query on the recorder
-        got = [
-            r.ok
-            for r in system.session.get("hiermap/ugv1/query/history?key=label;from=10;to=14", timeout=10)
-            if r.ok is not None
-        ]
-        assert len(got) == 5
+        from services.observe import history
+
+        got = history(system.session, "hiermap/ugv1/query/history", "label", first=10, last_seq=14)
+        assert got == ref["label"][10:15]
     dist = recorded_messages(str(out))
     assert diff_outputs(ref, dist) == []
     assert len(dist["belief"]) == limit
@@ -351,3 +356,25 @@ def test_one_stage_against_the_router_fixture_scripted_frames(zenoh_router) -> N
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
+
+
+def test_uav_image_reaches_lcai_and_late_joiners(tmp_path) -> None:
+    from schemas.recording import read_images
+
+    jungle = str(Path(REC).with_name("jungle.mcap"))
+    with start_system(["ugv1"], log_dir=tmp_path / "logs", services=("lcai",)) as system:
+        system.group.start(
+            "uav",
+            ["service", "uav", "--vehicle", "uav1", "--connect", system.endpoint, "--recording", jungle],
+        )
+        obs = system.observer
+        obs.wait_for(
+            lambda: obs.counter("ugv1/lcai", "has_image", 0) == 1,
+            60,
+            "lcai has the image",
+            system.group.check,
+        )
+        late = obs.latest("hiermap/uav/uav1/image").to_core()  # a late joiner: served from the cache
+        original = read_images(jungle)[0]
+        assert np.array_equal(late.pixels, original.pixels)
+        assert np.array_equal(late.origin_xy_m, original.origin_xy_m) and late.m_per_px == original.m_per_px
