@@ -106,6 +106,27 @@ def test_rate_max_equals_offline_and_serves_late_joiners(tmp_path, offline_refer
 
         got = history(system.session, "hiermap/ugv1/query/history", "label", first=10, last_seq=14)
         assert got == ref["label"][10:15]
+        h = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "services.cli",
+                "query",
+                "history",
+                "--key",
+                "belief",
+                "--last",
+                "2",
+                "--connect",
+                system.endpoint,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=child_env(),
+        )
+        assert h.returncode == 0, h.stderr
+        assert [json.loads(line)["seq"] for line in h.stdout.splitlines()] == [limit - 2, limit - 1]
     dist = recorded_messages(str(out))
     assert diff_outputs(ref, dist) == []
     assert len(dist["belief"]) == limit

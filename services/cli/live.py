@@ -140,6 +140,36 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         where = "relocalized (mapped place)" if r.relocalized else "new territory (T^0, building this node)"
         typer.echo(f"{vehicle}: node {r.node_id} submap {r.submap_id} p={r.prob:.3f} seq {r.seq} — {where}")
 
+    @query.command("history")
+    def query_history(
+        key: str = typer.Option(
+            "belief", help="Key or suffix journaled by the recorder (belief, label, loop, ...)."
+        ),
+        first: int | None = typer.Option(None, "--from", help="First seq (inclusive)."),
+        last_seq: int | None = typer.Option(None, "--to", help="Last seq (inclusive)."),
+        last: int | None = typer.Option(None, help="Only the N newest seqs."),
+        vehicle: str = typer.Option("ugv1", help="Vehicle whose recorder to ask."),
+        prefix: str = typer.Option("hiermap", help="Key prefix."),
+        connect: str = typer.Option("tcp/127.0.0.1:7447", help=CONNECT_HELP),
+    ) -> None:
+        """Journaled messages of one key in a seq range, from the recorder (one line each, JSON).
+
+        Example: hiermap query history --key loop --from 0 --to 500
+        """
+        import json
+
+        from services.observe import history
+        from services.session import open_session, zenoh_config
+
+        with open_session(zenoh_config(connect=connect)) as session:
+            msgs = history(session, f"{prefix}/{vehicle}/query/history", key, first, last_seq, last)
+        for msg in msgs:
+            typer.echo(json.dumps({"schema": type(msg).SCHEMA_ID, **msg.model_dump(mode="json")}))
+        if not msgs:
+            from services.observe import NotAvailable
+
+            raise NotAvailable(f"no {key!r} messages in that range (is the recorder of {vehicle} running?)")
+
     @app.command("status")
     def status(
         prefix: str = typer.Option("hiermap", help="Key prefix."),
