@@ -1,0 +1,109 @@
+"""`hiermap run` / `hiermap eval` / `hiermap ablate` on a short real recording (first Intel frames):
+channels written, offline == in-memory pipeline, JSON structure, plots, and clear errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from schemas.recording import RecordingWriter, read_frames, read_metadata, recording_info
+
+REPO = Path(__file__).resolve().parents[1]
+INTEL = REPO / "recordings" / "intel.mcap"
+N = 150
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True, text=True,
+                          cwd=REPO, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def short(tmp_path_factory) -> Path:  # noqa: ANN001
+    path = tmp_path_factory.mktemp("rec") / "intel_short.mcap"
+    frames = list(read_frames(INTEL))[:N]
+    with RecordingWriter(path, metadata={"source": f"first {N} frames of recordings/intel.mcap"}) as rec:
+        for f in frames:
+            rec.write_frame(f)
+    return path
+
+
+@pytest.fixture(scope="module")
+def run_out(short: Path) -> Path:
+    out = short.with_name("intel_short_run.mcap")
+    res = cli("run", str(short), "-o", str(out), "--scene-every", "50", "--set", "bayes.top_k=8")
+    assert res.returncode == 0, res.stderr
+    assert f"{N} frames" in res.stdout
+    return out
+
+
+def test_run_writes_every_output_channel(run_out: Path) -> None:
+    ch = recording_info(run_out)["channels"]
+    for key in ("frame", "label", "eigen/frame", "belief"):
+        assert ch[f"hiermap/ugv1/{key}"]["count"] == N
+    assert ch["hiermap/ugv1/eigen/model"]["count"] >= 1
+    assert ch["hiermap/ugv1/diag"]["count"] == 1
+    assert ch["/ugv1/graph"]["schema"] == "foxglove.SceneUpdate"
+    assert ch["/ugv1/graph"]["count"] == N // 50  # periodic, not per frame
+    cfg = json.loads(read_metadata(run_out)["hiermap"]["config"])
+    assert cfg["bayes"]["top_k"] == 8  # the --set override is the effective config
+
+
+def test_offline_outputs_equal_in_memory_pipeline(short: Path, run_out: Path) -> None:
+    from hiermap.pipeline import PipelineConfig
+    from services.compare import diff_outputs, offline_messages, recorded_messages
+
+    cfg = PipelineConfig.model_validate({"bayes": {"top_k": 8}})
+    in_memory = offline_messages(str(short), pipeline_config=cfg)
+    assert diff_outputs(in_memory, recorded_messages(str(run_out))) == []
+
+
+def test_eval_json_and_plots(run_out: Path, tmp_path: Path) -> None:
+    js, plots = tmp_path / "res.json", tmp_path / "plots"
+    res = cli("eval", str(run_out), "--json", str(js), "--plots", str(plots), "--radius", "3",
+              "--radius", "5")
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(js.read_text())
+    assert set(doc) >= {"radius_3.0", "radius_5.0", "config", "protocol", "recording"}
+    methods = {"hiermap", "scan_context", "histogram", "hist_icp", "eigen_nn", "seqslam"}
+    assert set(doc["radius_3.0"]) == methods
+    for m in methods:
+        s = doc["radius_3.0"][m]
+        for k in ("recall_at_100p", "f1_max", "pr_auc", "n_revisits", "ms_per_frame"):
+            assert k in s and k in s["frame_level"]
+        assert 0.0 <= s["f1_max"] <= 1.0
+        assert s["n_revisits"] == doc["radius_3.0"]["hiermap"]["n_revisits"] > 0
+    assert doc["radius_5.0"]["hiermap"]["n_revisits"] >= doc["radius_3.0"]["hiermap"]["n_revisits"]
+    assert doc["radius_3.0"]["hiermap"]["ms_per_frame"] > 0  # from the run's diag message
+    for name in ("pr_curves.png", "trajectory_loops.png", "posterior.png"):
+        p = plots / name
+        assert p.is_file() and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
+
+
+def test_eval_of_an_input_recording_says_run_first(short: Path) -> None:
+    res = cli("eval", str(short), "--no-peers")
+    assert res.returncode == 2
+    assert "hiermap run" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_bad_override_names_the_key(short: Path, tmp_path: Path) -> None:
+    res = cli("run", str(short), "-o", str(tmp_path / "x.mcap"), "--set", "bayes.no_such_knob=3")
+    assert res.returncode == 2 and "bayes.no_such_knob" in res.stderr
+    res = cli("run", str(short), "-o", str(tmp_path / "x.mcap"), "--set", "eigenspace.n_components=-1")
+    assert res.returncode == 2 and "n_components" in res.stderr
+
+
+def test_ablate_smoke(short: Path, tmp_path: Path) -> None:
+    js = tmp_path / "abl.json"
+    res = cli("ablate", str(short), "--json", str(js), "--variant", "default", "--variant", "lambda=3",
+              "--radius", "3", "--markdown")
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(js.read_text())
+    assert set(doc["variants"]) == {"default", "lambda=3"}
+    assert doc["variants"]["lambda=3"]["overrides"] == {"eigenspace.n_components": 3}
+    assert "radius_3.0" in doc["variants"]["default"]
+    assert "| default |" in res.stdout
