@@ -173,3 +173,25 @@ def test_two_vehicles_share_world_image_and_area() -> None:
     d, _ = cKDTree(v1.gt_poses[:, :2]).query(v2.gt_poses[:, :2])
     assert np.mean(d < 3.0) > 0.05, "vehicle 2 must drive through part of vehicle 1's area"
     assert np.mean(d < 3.0) < 1.0 and not np.allclose(v1.gt_poses[0], v2.gt_poses[0])
+
+
+def test_misregistration_rotates_the_stated_georeference_about_the_image_centre() -> None:
+    from hiermap.sim.image import render_image
+    from hiermap.sim.world import RoadGraph, World
+
+    line = np.column_stack([np.linspace(-100.0, 100.0, 201), np.zeros(201)])
+    roads = RoadGraph.build(line[[0, -1]], np.array([[0, 1]]), [line])
+    world = World(kind="jungle", bounds_xy_m=np.array([-100, -100, 100, 100.0]), roads=roads,
+                  road_half_width_m=2.5)
+    cfg = ImageConfig(rotation_deg=3.0, offset_m=(5.0, 2.0), margin_m=10.0)
+    img, meta = render_image(world, cfg, np.random.default_rng(0), np.array([-100, -20, 100, 20.0]))
+    r, c = np.nonzero(img.pixels[:, :, 0] > 140)
+    a = img.rotation_rad
+    rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    stated = img.origin_xy_m + (rot @ np.vstack([c * img.m_per_px, -r * img.m_per_px])).T
+    slope, icpt = np.polyfit(stated[:, 0], stated[:, 1], 1)
+    assert math.degrees(math.atan(slope)) == pytest.approx(3.0, abs=0.05)
+    assert icpt == pytest.approx(2.0 - 5.0 * math.tan(math.radians(3.0)), abs=0.3)  # line through (5, 2)
+    # the true georeference puts the road on y = 0
+    true_o = np.array([float(v) for v in meta["image_true_origin_xy_m"].split(",")])
+    assert np.abs(true_o[1] - r * img.m_per_px).max() <= 2.5 + 1.0
