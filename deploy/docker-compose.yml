@@ -122,6 +122,9 @@ services:
       - segmentation,eigenspace,bayes,lcai,recorder
     environment: *ugv1
     volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv1", "--service", "ingest"]
     depends_on:
       router: {condition: service_started}
       ugv1-segmentation: {condition: service_healthy}
@@ -185,6 +188,9 @@ services:
       - segmentation,eigenspace,bayes,lcai,recorder
     environment: *ugv2
     volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv2", "--service", "ingest"]
     depends_on:
       router: {condition: service_started}
       ugv2-segmentation: {condition: service_healthy}

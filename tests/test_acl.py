@@ -11,6 +11,7 @@ that it was merely slow.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -241,3 +242,30 @@ def test_liveliness_tokens_only_under_own_prefix(router: str) -> None:
         assert seen == expected, seen
         for t in tokens:
             t.undeclare()
+
+
+def test_healthcheck_command_sees_tokens_with_the_containers_credentials(router: str, tmp_path: Path) -> None:
+    """`hiermap healthcheck` (the compose healthcheck) through the authenticated router: 0 when the
+    service's liveliness token is there, 1 when it is not."""
+    conf = json.loads(str(client_config("ugv1", router)))
+    path = tmp_path / "ugv1.json5"
+    path.write_text(json.dumps(conf))
+    env = {**os.environ, "ZENOH_CONFIG": str(path)}
+
+    def check(service: str) -> subprocess.CompletedProcess:
+        argv = [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "healthcheck",
+            "--vehicle",
+            "ugv1",
+            "--service",
+            service,
+        ]
+        return subprocess.run(argv, env=env, capture_output=True, text=True, timeout=60)
+
+    with _open("ugv1", router) as ugv1, ugv1.liveliness().declare_token("hiermap/ugv1/alive/bayes"):
+        alive, absent = check("bayes"), check("lcai")
+    assert alive.returncode == 0 and "hiermap/ugv1/alive/bayes: alive" in alive.stdout, alive.stderr
+    assert absent.returncode == 1 and "not alive" in absent.stdout

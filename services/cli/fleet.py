@@ -151,4 +151,4 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             alive = any(r.ok is not None for r in session.liveliness().get(key, timeout=timeout))
         typer.echo(f"{key}: {'alive' if alive else 'not alive'}")
         if not alive:
-            raise typer.Exit(1)
+            raise SystemExit(1)  # (typer.Exit codes are dropped by main's standalone_mode=False)
