@@ -136,6 +136,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:  # noqa: ARG001 - no
         if json_out is not None:
             doc = {
                 "recording": str(recording),
+                "n_frames": len(run.frames),
                 "protocol": {"radii_m": list(radius), "heading_tol_rad": 1.0, "exclusion_m": exclusion_m,
                              "our_score": score, "peers": list(peers), "headline_level": "node"},
                 "config": json.loads(run.pipeline_cfg.model_dump_json()) if run.pipeline_cfg else None,
