@@ -45,11 +45,13 @@ class EigenFrame(WireMessage):
 class EigenModel(WireMessage):
     """The eigenspace after a rebuild (§3.4, §3.6.7): mean (d,), basis (d, lam), and the Gaussians of
     the completed submaps: ids (n,), means (n, lam), spreads (n,) >= 0, counts (n,) >= 0; eigenvalues
-    (lam,) >= 0 (variances along U's columns, for the T^0 background model) or None."""
+    (lam,) >= 0 (variances along U's columns, for the T^0 background model) or None; the node
+    appearance of the completed submaps' nodes: node_ids (m,), node_means (m, lam), node_counts (m,),
+    or None."""
 
     SCHEMA = "hiermap.EigenModel"
     VERSION = 1
-    DIM_CAPS = {"d": MAX_BEAMS, "lam": MAX_EIGEN_DIM, "n": MAX_SUBMAPS}
+    DIM_CAPS = {"d": MAX_BEAMS, "lam": MAX_EIGEN_DIM, "n": MAX_SUBMAPS, "m": MAX_SUBMAPS}
 
     vehicle: VehicleName
     seq: Seq
@@ -61,6 +63,9 @@ class EigenModel(WireMessage):
     submap_spreads: Annotated[np.ndarray, Arr("float64", ("n",), ge=0.0)]
     submap_counts: Annotated[np.ndarray, Arr("int64", ("n",), ge=0)]
     eigenvalues: Annotated[np.ndarray | None, Arr("float64", ("lam",), ge=0.0, optional=True)] = None
+    node_ids: Annotated[np.ndarray | None, Arr("int64", ("m",), ge=0, optional=True)] = None
+    node_means: Annotated[np.ndarray | None, Arr("float64", ("m", "lam"), optional=True)] = None
+    node_counts: Annotated[np.ndarray | None, Arr("int64", ("m",), ge=0, optional=True)] = None
 
     @classmethod
     def from_core(cls, m: core.EigenModel, *, vehicle: str = "ugv1") -> EigenModel:
@@ -74,7 +79,10 @@ class EigenModel(WireMessage):
             submap_means=_f64(m.submap_means),
             submap_spreads=_f64(m.submap_spreads),
             submap_counts=_i64(m.submap_counts),
-            eigenvalues=None if getattr(m, "eigenvalues", None) is None else _f64(m.eigenvalues),
+            eigenvalues=None if m.eigenvalues is None else _f64(m.eigenvalues),
+            node_ids=None if m.node_ids is None else _i64(m.node_ids),
+            node_means=None if m.node_means is None else _f64(m.node_means),
+            node_counts=None if m.node_counts is None else _i64(m.node_counts),
         )
 
     def to_core(self) -> core.EigenModel:
@@ -89,4 +97,7 @@ class EigenModel(WireMessage):
             submap_counts=self.submap_counts,
             vehicle=self.vehicle,
             eigenvalues=self.eigenvalues,
+            node_ids=self.node_ids,
+            node_means=self.node_means,
+            node_counts=self.node_counts,
         )

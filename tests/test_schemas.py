@@ -62,6 +62,9 @@ def core_examples() -> dict[str, Any]:
             submap_counts=RNG.integers(1, 50, n),
             vehicle="ugv1",
             eigenvalues=np.array([3.0, 2.0, 0.5]),
+            node_ids=np.arange(2 * n, dtype=np.int64),
+            node_means=RNG.normal(size=(2 * n, lam)),
+            node_counts=RNG.integers(1, 20, 2 * n),
         ),
         "Belief": core.Belief(
             seq=5,
