@@ -48,8 +48,8 @@ class RecorderStage(StageLogic):
         self.keys = keys
         self.prefix = settings.prefix
         self.lock = threading.Lock()
-        self.store: dict[str, dict[int, list[tuple[bytes, str, Any]]]] = {}
-        self.seen: set[tuple[str, int, bytes]] = set()
+        self.store: dict[str, dict[int, list[tuple[bytes, str, Any, bytes]]]] = {}
+        self.trimmed: dict[str, int] = {}  # per key: seqs below this were dropped from memory
         self.stamps: dict[int, float] = {}
         self.unstamped: list[tuple[str, Any]] = []
         self.writer: Any = None
@@ -81,12 +81,16 @@ class RecorderStage(StageLogic):
                 except InputError as exc:
                     rt.diag.reject("invalid", str(exc), key)
                     return
-            ident = (key, int(msg.seq), digest)
-            if ident in self.seen:
+            seq = int(msg.seq)
+            by_seq = self.store.setdefault(key, {})
+            if seq < self.trimmed.get(key, 0) or any(d == digest for _p, _e, _m, d in by_seq.get(seq, ())):
                 rt.diag.extra["duplicates"] = rt.diag.extra.get("duplicates", 0) + 1
                 return
-            self.seen.add(ident)
-            self.store.setdefault(key, {}).setdefault(int(msg.seq), []).append((payload, encoding, msg))
+            by_seq.setdefault(seq, []).append((payload, encoding, msg, digest))
+            if len(by_seq) > self.settings.history_max:  # memory bound; the MCAP file keeps everything
+                oldest = min(by_seq)
+                del by_seq[oldest]
+                self.trimmed[key] = oldest + 1
             self.counts[suffix] = self.counts.get(suffix, 0) + 1
             rt.diag.processed += 1
             if isinstance(msg, Frame):
@@ -184,6 +188,6 @@ class RecorderStage(StageLogic):
             )
             if newest is not None:
                 seqs = seqs[-newest:] if newest > 0 else []
-            items = [(p, e) for s in seqs for p, e, _ in by_seq[s]]
+            items = [(p, e) for s in seqs for p, e, _m, _d in by_seq[s]]
         for payload, encoding in items:
             query.reply(self.keys.query_history, payload, encoding=encoding, attachment=key.encode())
