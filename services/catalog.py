@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import os
 from typing import Any
 
 from hiermap.errors import ConfigError, InputError
@@ -26,6 +27,8 @@ SERVICES: dict[str, tuple[str, str, str | None]] = {
     "recorder": ("services.recorder", "RecorderStage", "RecorderSettings"),
     "uav": ("services.uav", "UavStage", "UavSettings"),
 }
+# Services off the frame → belief path yield the CPU to it (2 shared cores): lower priority.
+DEFAULT_NICE = {"recorder": 5, "lcai": 5, "uav": 5}
 PIPELINE = ("segmentation", "eigenspace", "bayes", "lcai", "recorder")  # started before the ingest
 
 
@@ -54,6 +57,9 @@ def run_service(name: str, **overrides: Any) -> None:
         keys = Keys(settings.prefix, settings.vehicle)
     except MessageError as exc:
         raise InputError(str(exc)) from None
+    nice = settings.nice if settings.nice is not None else DEFAULT_NICE.get(name, 0)
+    if nice:
+        os.nice(nice)
     stage = stage_cls(settings, keys)
     runtime = StageRuntime(stage, settings, keys)
     runtime.install_signal_handlers()
