@@ -4,6 +4,8 @@
 direction (most revisits in the thesis runs are in the travel direction) and sometimes takes one
 in the opposite direction. A walk is accepted only if it contains at least one same-direction and
 one opposite-direction revisit of a road (and, for a second vehicle, shares roads with the first).
+If half of the tries find none (short routes on a sparse network), the walk may also turn around at
+a junction (a tracked vehicle turns in place, see `trajectory.py`), with a small weight.
 Routes are lists of `(edge, forward)` steps; `route_polyline` turns them into a centreline.
 """
 
@@ -34,7 +36,9 @@ def revisit_counts(steps: list[Step]) -> tuple[int, int]:
     return same, opp
 
 
-def _walk(graph: RoadGraph, rng: np.random.Generator, start: int, length_m: float) -> list[Step]:
+def _walk(
+    graph: RoadGraph, rng: np.random.Generator, start: int, length_m: float, uturn_weight: float
+) -> list[Step]:
     inc = graph.incident()
     node: int = start
     came: int | None = None
@@ -42,11 +46,13 @@ def _walk(graph: RoadGraph, rng: np.random.Generator, start: int, length_m: floa
     driven: set[Step] = set()
     total = 0.0
     while total < length_m:
-        opts = [e for e in inc[node] if e != came] or inc[node]
+        opts = [e for e in inc[node] if e != came or uturn_weight > 0] or inc[node]
         w = []
         for e in opts:
             fwd = bool(graph.edges[e, 0] == node)
             w.append(3.0 if (e, fwd) in driven else 0.6 if (e, not fwd) in driven else 1.0)
+            if e == came and len(opts) > 1:
+                w[-1] = uturn_weight
         p = np.asarray(w) / np.sum(w)
         e = int(opts[int(rng.choice(len(opts), p=p))])
         fwd = bool(graph.edges[e, 0] == node)
@@ -68,8 +74,10 @@ def walk_route(
     if len(graph.edges) == 0:
         raise ConfigError("the road graph has no edges: cannot plan a route")
     best: tuple[int, list[Step]] | None = None
-    for _ in range(tries):
-        steps = _walk(graph, rng, int(rng.integers(len(graph.nodes_xy))), length_m)
+    for attempt in range(tries):
+        # first walks without U-turns; if none revisits both ways, allow a few turns in place
+        uturn = 0.0 if attempt < tries // 2 else 0.15
+        steps = _walk(graph, rng, int(rng.integers(len(graph.nodes_xy))), length_m, uturn)
         same, opp = revisit_counts(steps)
         shared = must_share is None or bool(must_share & {e for e, _ in steps})
         score = min(same, 1) + min(opp, 1) + int(shared)

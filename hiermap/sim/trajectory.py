@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
+from scipy.ndimage import gaussian_filter1d, minimum_filter1d
 
 from hiermap.errors import ConfigError
 from hiermap.sim.config import MotionConfig
@@ -56,9 +56,22 @@ def _ou(rng: np.random.Generator, n: int, dt: float, tau: float, std: float) -> 
 
 
 def _split_cusps(p: np.ndarray) -> list[np.ndarray]:
-    h = np.arctan2(*np.diff(p, axis=0).T[::-1])
-    turn = np.abs((np.diff(h) + math.pi) % (2 * math.pi) - math.pi)
-    cuts = [0, *(np.nonzero(turn > _CUSP_RAD)[0] + 1).tolist(), len(p) - 1]
+    """Cut the (n, 2) path where it turns by more than _CUSP_RAD within +-1 m (reversals, very
+    sharp junction turns): the vehicle turns in place there instead of drawing a tiny loop."""
+    k = 4  # samples = 1 m
+    cuts = [0]
+    if len(p) > 2 * k:
+        i = np.arange(k, len(p) - k)
+        a, b = p[i] - p[i - k], p[i + k] - p[i]
+        turn = np.abs((np.arctan2(b[:, 1], b[:, 0]) - np.arctan2(a[:, 1], a[:, 0]) + math.pi) % (2 * math.pi)
+                      - math.pi)
+        cand = np.nonzero(turn > _CUSP_RAD)[0]
+        for group in np.split(cand, np.nonzero(np.diff(cand) > 1)[0] + 1) if len(cand) else []:
+            centre = 0.5 * (group[0] + group[-1])
+            best = group[np.argmax(turn[group] - 1e-6 * np.abs(group - centre))]
+            if i[best] - cuts[-1] >= 2:
+                cuts.append(int(i[best]))
+    cuts.append(len(p) - 1)
     pieces = [p[a : b + 1] for a, b in zip(cuts[:-1], cuts[1:], strict=False)]
     return [q for q in pieces if len(q) >= 5]  # drop stubs shorter than ~1 m
 
@@ -102,6 +115,10 @@ def drive(
         off = np.clip(cfg.lateral_offset_std_m * _smooth_noise(rng, s, (40.0, 200.0)), -lateral_limit_m,
                       lateral_limit_m)
         off *= np.clip(np.minimum(s - s0, s[-1] - s) / 5.0, 0.0, 1.0)  # none at piece ends (pivots)
+        # never wander more than half the turn radius: an offset curve inside a tight turn would cusp
+        radius = 1.0 / np.maximum(np.abs(np.gradient(th) / _DS_M), 1e-6)
+        lim = gaussian_filter1d(minimum_filter1d(0.5 * radius, int(8.0 / _DS_M)), 1.0 / _DS_M, mode="nearest")
+        off = np.clip(off, -lim, lim)
         q = q + off[:, None] * np.column_stack([-np.sin(th), np.cos(th)])
         d = np.gradient(q, axis=0)
         th = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
