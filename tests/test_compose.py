@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -283,3 +284,56 @@ def test_cli_dry_run_and_failing_scenario(tmp_path: Path) -> None:
     assert out.returncode == 2
     assert "compose-run failed: service 'job' exited with code 2" in out.stderr
     assert "compose file '/no/such.yml' does not exist" in out.stderr  # the job's own log, quoted
+
+
+def test_sigterm_to_compose_run_stops_every_child(tmp_path: Path) -> None:
+    """compose-run itself terminated (SIGTERM, as `timeout` or a CI runner does): no child survives."""
+    (tmp_path / "z").mkdir()
+    (tmp_path / "z" / "r.json5").write_text('{mode: "router", listen: {endpoints: ["tcp/0.0.0.0:7447"]}}')
+    spec = {
+        "services": {
+            "router": {
+                "image": "eclipse/zenoh:1.10.2",
+                "command": ["-c", "/z/r.json5"],
+                "volumes": ["./z:/z"],
+            }
+        }
+    }
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "compose-run",
+            str(_compose(tmp_path, spec)),
+            "--exit-code-from",
+            "router",
+            "--timeout",
+            "120",
+            "--run-dir",
+            str(tmp_path / "run"),
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    log = tmp_path / "run" / "logs" / "router.log"
+    deadline = time.monotonic() + 30
+    while not (log.exists() and "listening" in log.read_text()) and time.monotonic() < deadline:
+        time.sleep(0.05)  # waiting (bounded) for the router child to be up
+    assert "listening" in log.read_text()
+    proc.terminate()
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2 and "interrupted" in err, out + err
+    leftovers = [
+        p for p in Path("/proc").iterdir() if p.name.isdigit() and _mentions(p, str(tmp_path / "run"))
+    ]
+    assert not leftovers
+
+
+def _mentions(proc: Path, text: str) -> bool:
+    try:
+        return text in (proc / "cmdline").read_bytes().decode(errors="replace")
+    except OSError:
+        return False

@@ -54,6 +54,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             False, "--dry-run", help="Print the local command of every service; run none."
         ),
     ) -> None:
+        import signal
         import tempfile
 
         from services.compose import load_compose, plan_local
@@ -106,9 +107,19 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             plans, base / "logs", timeout_s=timeout, exit_code_from=exit_code_from, on_started=started
         )
         typer.echo(f"compose-run: {len(plans)} services, logs in {base / 'logs'}")
+
+        def terminate(signum: int, frame: object) -> None:  # SIGTERM: stop the children like Ctrl-C
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGTERM, terminate)
         try:
             result = supervisor.run(complete if watcher is not None else None)
+        except KeyboardInterrupt:  # every child was stopped by the supervisor on the way out
+            raise ComposeRunError(
+                "compose-run interrupted (SIGINT/SIGTERM); every service was stopped"
+            ) from None
         finally:
+            signal.signal(signal.SIGTERM, previous)
             summary = watcher.summary() if watcher is not None else ""
             if watcher is not None:
                 watcher.close()
