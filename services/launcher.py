@@ -101,8 +101,8 @@ class ProcessGroup:
             cmd,
             stdout=f,
             stderr=subprocess.STDOUT,
-            env={**child_env(), **(env or {})},
-            start_new_session=True,
+            env={**child_env(), "HIERMAP_PARENT_PID": str(os.getpid()), **(env or {})},
+            start_new_session=True,  # Ctrl-C reaches only the launcher, which stops the children in order
         )
         f.close()
         child = Child(name, proc, log_path)

@@ -8,11 +8,13 @@ process runs until SIGINT/SIGTERM and then closes its session (so it exits promp
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
 from pathlib import Path
 
 from services.session import DEFAULT_ENDPOINT, open_session, zenoh_config
+from services.stage import parent_alive
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +36,9 @@ def run_router(
         print(f"hiermap router listening on {listen}", flush=True)
         if ready is not None:
             ready.set()
+        parent = os.environ.get("HIERMAP_PARENT_PID")
         while not stop.wait(0.5):
-            pass
+            if parent and not parent_alive(int(parent)):
+                log.warning("router: parent process %s is gone, stopping", parent)
+                break
     log.info("router stopped")

@@ -30,6 +30,7 @@ class ServiceSettings(BaseSettings):
     history_max: int = Field(500_000, ge=1, description="Outputs kept per key for catch-up/late joiners.")
     diag_period_s: float = Field(0.5, gt=0, description="Diag publication period.")
     catchup_timeout_s: float = Field(120.0, gt=0, description="Deadline of one history query.")
+    parent_pid: int | None = Field(None, description="Stop when this process is gone (set by `hiermap up`).")
     nice: int | None = Field(None, ge=0, le=19, description="CPU niceness (default: 5 off the frame path).")
 
     @field_validator("prefix", "vehicle")

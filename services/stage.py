@@ -15,6 +15,7 @@ and republished; downstream drops what it already has. Late joiners get the late
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import re
 import signal
@@ -84,6 +85,19 @@ def parse_range(params: dict[str, str]) -> tuple[int | None, int | None, int | N
             raise InputError(f"query parameter {name}={raw!r} is not an integer seq") from None
 
     return get_int("from"), get_int("to"), get_int("last")
+
+
+def parent_alive(pid: int | None) -> bool:
+    """False once the supervising process (`hiermap up`) has died, so no orphan outlives it."""
+    if pid is None:
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 class Output:
@@ -395,6 +409,14 @@ class StageRuntime:
         now = time.monotonic()
         if now - self._last_diag >= self.settings.diag_period_s:
             self.publish_diag()
+            if not parent_alive(self.settings.parent_pid):
+                log.warning(
+                    "%s/%s: parent process %s is gone, stopping",
+                    self.settings.vehicle,
+                    self.logic.name,
+                    self.settings.parent_pid,
+                )
+                self.stop.set()
 
     def diag_message(self) -> Any:
         from schemas.messages import Diagnostics

@@ -8,6 +8,7 @@ acknowledged and the recorder holds the last belief, prints the summary, stops e
 
 from __future__ import annotations
 
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -63,6 +64,11 @@ def run_up(
             args += ["-o", record_path(record, vehicle, vs)]
         return args
 
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt  # SIGTERM (docker stop, systemd) stops the children like Ctrl-C does
+
+    signal.signal(signal.SIGTERM, interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # even when started with SIGINT ignored
     t_start = time.monotonic()
     with start_system(
         vs, prefix=prefix, listen=listen, log_dir=log_dir, services=PIPELINE, extra=extra

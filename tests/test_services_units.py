@@ -192,3 +192,14 @@ def test_the_wire_carries_every_field_the_stages_pass_each_other() -> None:
                 if not same and f.name != "vehicle":
                     lost.add(f"{type(core).__name__}.{f.name}")
     assert not lost, f"fields changed or dropped by the wire: {sorted(lost)}"
+
+
+def test_parent_watch_notices_a_dead_supervisor() -> None:
+    import os
+
+    from services.stage import parent_alive
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait(30)
+    assert parent_alive(os.getpid()) and parent_alive(None)
+    assert not parent_alive(child.pid)  # reaped: that pid is gone (not reused this quickly)
