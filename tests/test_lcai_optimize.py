@@ -147,3 +147,14 @@ def test_no_edges_image_raises(world) -> None:
     px[0, 0] = 1  # not blank, but nothing to match after the blur
     with pytest.raises(LcaiError):
         optimize(conf, clouds, GeoImage(px, w.image.origin_xy_m, w.image.m_per_px), LcaiConfig(**FAST))
+
+
+def test_loop_with_an_empty_cloud_is_dropped_not_fatal(world) -> None:
+    w, conf, clouds, _gt = world
+    n = conf.poses.shape[0]
+    empty = [c if s != n - 1 else np.zeros((0, 2)) for s, c in enumerate(clouds)]
+    res = optimize(
+        with_loops(conf, [[conf.submap_ids[0], conf.submap_ids[n - 1]]]), empty, w.image, LcaiConfig(**FAST)
+    )
+    assert res.loops_used.shape == (0, 2)
+    assert np.all(np.isfinite(res.final.poses))

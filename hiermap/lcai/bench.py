@@ -83,7 +83,8 @@ def bench_whole(seed: int = 0, cfg: LcaiConfig | None = None) -> dict:
 
 
 def bench_ga_growth(seed: int = 0) -> list[dict]:
-    """GA seconds for population × generations × points (eq 4.54): fixed generations, no early stop."""
+    """GA seconds for population × generations × points (eq 4.54): fixed generations, no early stop.
+    CPU seconds include the (small, constant) preparation of the energy model."""
     w, _labels, conf, clouds, _gt = world_32(seed)
     rows = []
     for pop, gens, pts in (

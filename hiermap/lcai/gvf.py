@@ -101,7 +101,7 @@ def _pcg(A: sp.csr_matrix, ml, b: np.ndarray, tol: float, maxiter: int = 100) ->
     return x
 
 
-def gvf_sparse(f: np.ndarray, mu: float = 0.2, method: str = "auto", tol: float = 1e-6) -> np.ndarray:
+def gvf_sparse(f: np.ndarray, mu: float = 0.2, method: str = "auto", tol: float = 1e-5) -> np.ndarray:
     """Exact steady state of eq 4.41 on f (H, W) -> V (H, W, 2) float64.
 
     method: "amg" (CG preconditioned by a V-cycle of pyamg's classical Ruge–Stüben hierarchy,

@@ -69,6 +69,8 @@ def loop_relation(
 
     Returns (z (3,), mean cost in [0, −log 0.2]); a high cost means the clouds do not overlap.
     """
+    if cloud_i.shape[0] < 3 or cloud_j.shape[0] < 3:
+        return np.asarray(rel0, float).copy(), float("inf")  # nothing to register: the loop is dropped
     grid = render_points(cloud_i, m_per_px, margin_m=window_m + 2.0, dilate_px=0)
     edges = grid.pixels == 0
     dist = distance_px(edges)

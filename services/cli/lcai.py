@@ -228,7 +228,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         out["gvf"] = bench_gvf(ns)
         _table("GVF field (μ = 0.2): wall and CPU seconds", out["gvf"])
         out["whole"] = [bench_whole()]
-        _table("Whole LCAI on a synthetic 32-submap chain (GA + GVF + snake)", out["whole"])
+        _table(
+            "Whole LCAI on a synthetic 32-submap chain (GA + GVF + snake)",
+            [{"quantity": k, "value": v} for k, v in out["whole"][0].items()],
+        )
         if growth:
             out["growth"] = bench_ga_growth()
             _table("GA time vs population × generations × points (eq 4.54)", out["growth"])
