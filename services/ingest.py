@@ -25,6 +25,7 @@ from pydantic import Field, field_validator
 from hiermap.errors import InputError
 from schemas import codec
 from schemas import messages as m
+from services import wire
 from services.settings import ServiceSettings
 from services.stage import StageLogic, StageRuntime
 
@@ -93,6 +94,7 @@ class IngestStage(StageLogic):
         self.latency_ms: list[float] = []
         self.published = 0
         self.done = False
+        self.rejected: dict[str, int] = {}
 
     def outputs(self) -> dict[str, str]:
         return {"frame": self.keys.frame}
@@ -100,9 +102,24 @@ class IngestStage(StageLogic):
     # flow control: newest belief seen (a lean callback, no queue)
     def _on_belief(self, sample: zenoh.Sample) -> None:
         try:
-            seq = codec.decode(sample.payload.to_bytes(), m.Belief).seq
-        except Exception:
-            return  # not ours to judge: the bayes stage validates; a bad ack only delays us
+            belief = wire.decode(sample.payload.to_bytes(), str(sample.encoding), m.Belief)
+            if belief.vehicle != self.settings.vehicle:
+                raise wire.Invalid(
+                    f"belief.vehicle={belief.vehicle!r} but this ingest feeds {self.settings.vehicle!r}"
+                )
+            seq = belief.seq
+        except InputError as exc:  # counted and logged; a bad ack can only delay us, never advance us
+            reason = (
+                "schema"
+                if isinstance(exc, wire.WrongSchema)
+                else "invalid"
+                if isinstance(exc, wire.Invalid)
+                else "decode"
+            )
+            with self.cond:
+                self.rejected[reason] = self.rejected.get(reason, 0) + 1
+            log.warning("%s/ingest rejected belief input (%s): %s", self.settings.vehicle, reason, exc)
+            return
         now = time.monotonic()
         with self.cond:
             t = self.sent_at.pop(seq, None)
@@ -184,6 +201,7 @@ class IngestStage(StageLogic):
                 replay_ms=getattr(self, "replay_ms", -1),
             )
             d.latency_ms.extend(self.latency_ms)
+            d.rejected.update(self.rejected)
             self.latency_ms.clear()
         d.last_seq = self.acked
         d.processed = self.published

@@ -233,6 +233,13 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
                 (b"", enc[m.EigenFrame]),
                 (codec.encode(eig.model_copy(update={"w": eig.w[:-1]})), enc[m.EigenFrame]),
             ],
+            "belief": [
+                (b"\x01", codec.encoding_string(m.Belief)),
+                (
+                    codec.encode(ref["belief"][future].model_copy(update={"vehicle": "ugv9"})),
+                    codec.encoding_string(m.Belief),
+                ),
+            ],
             "eigen/model": [
                 (b"x" * 64, enc[m.EigenModel]),
                 (
@@ -262,6 +269,7 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
         assert rejected["eigenspace"] >= 6 + 2  # bad frames and bad labels
         assert rejected["bayes"] >= 2 + 2 + 2  # bad labels, eigenframes, models
         assert rejected["recorder"] >= 8
+        assert rejected["ingest"] >= 2  # its credit-window input
         assert all(e["alive"] for k, e in status.items() if k != "ugv1/uav")
     assert diff_outputs(ref, recorded_messages(str(out))) == []
 
