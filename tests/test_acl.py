@@ -240,6 +240,17 @@ def test_liveliness_tokens_only_under_own_prefix(router: str) -> None:
         while not expected <= seen and time.monotonic() < deadline:
             seen = {str(r.ok.key_expr) for r in operator.liveliness().get("hiermap/**") if r.ok is not None}
         assert seen == expected, seen
+        # a liveliness subscriber (as an observer would declare) sees the same, via its history
+        inbox = Inbox()
+        with _open("ugv2", router) as ugv2:
+            ugv2.liveliness().declare_subscriber("hiermap/**", inbox, history=True)
+            got = inbox.wait_for(("hiermap/uav1/alive/uav", ""))
+            inbox.wait_for(("hiermap/ugv1/alive/bayes", ""))
+            # a token declared after the subscriber, by its owner: arrives; history already complete
+            late = ugv1.liveliness().declare_token("hiermap/ugv1/alive/lcai")
+            got = inbox.wait_for(("hiermap/ugv1/alive/lcai", ""))
+            assert {k for k, _ in got} == expected | {"hiermap/ugv1/alive/lcai"}, got
+            late.undeclare()
         for t in tokens:
             t.undeclare()
 
