@@ -203,3 +203,18 @@ def test_parent_watch_notices_a_dead_supervisor() -> None:
     child.wait(30)
     assert parent_alive(os.getpid()) and parent_alive(None)
     assert not parent_alive(child.pid)  # reaped: that pid is gone (not reused this quickly)
+
+
+def test_uav_loads_a_georeferenced_png(tmp_path) -> None:
+    import cv2
+
+    from services.uav import UavSettings, load_image
+
+    px = (np.arange(12 * 20 * 3) % 251).astype(np.uint8).reshape(12, 20, 3)
+    path = tmp_path / "top.png"
+    cv2.imwrite(str(path), px[:, :, ::-1])  # OpenCV writes BGR
+    img = load_image(UavSettings(image=str(path), origin_x=5.0, origin_y=-2.0, m_per_px=0.25))
+    assert np.array_equal(img.pixels, px) and img.m_per_px == 0.25
+    assert np.array_equal(img.origin_xy_m, [5.0, -2.0])
+    with pytest.raises(InputError, match="not a readable"):
+        load_image(UavSettings(image=str(tmp_path / "missing.png")))

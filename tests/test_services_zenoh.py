@@ -407,3 +407,32 @@ def test_uav_image_reaches_lcai_and_late_joiners(tmp_path) -> None:
         original = read_images(jungle)[0]
         assert np.array_equal(late.pixels, original.pixels)
         assert np.array_equal(late.origin_xy_m, original.origin_xy_m) and late.m_per_px == original.m_per_px
+
+
+def test_bench_pipeline_smoke() -> None:
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services.cli",
+            "bench",
+            "pipeline",
+            REC,
+            "--limit",
+            "60",
+            "--latency-frames",
+            "30",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=child_env(),
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads(res.stdout)
+    assert out["throughput"]["frames"] == 60 and out["latency"]["latency_count"] >= 29
+    assert out["offline"]["fps"] > 0 and out["ratio"] == pytest.approx(
+        out["throughput"]["fps"] / out["offline"]["fps"]
+    )
+    assert 0 < out["latency"]["latency_p50_ms"] <= out["latency"]["latency_p99_ms"]
