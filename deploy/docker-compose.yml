@@ -102,6 +102,7 @@ services:
   ugv1-recorder:
     <<: *service
     command: ["service", "recorder", "--vehicle", "ugv1", "--output", "/var/lib/hiermap/ugv1.mcap"]
+    stop_grace_period: 30s  # the journal is written when the recorder stops
     environment: *ugv1
     volumes: *mounts
     healthcheck:
@@ -170,6 +171,7 @@ services:
   ugv2-recorder:
     <<: *service
     command: ["service", "recorder", "--vehicle", "ugv2", "--output", "/var/lib/hiermap/ugv2.mcap"]
+    stop_grace_period: 30s  # the journal is written when the recorder stops
     environment: *ugv2
     volumes: *mounts
     healthcheck:

@@ -64,6 +64,7 @@ class ComposeService:
     restart: str
     profiles: list[str] = field(default_factory=list)
     build_context: Path | None = None
+    stop_grace_s: float = 10.0  # compose's stop_grace_period (default 10 s)
 
     @property
     def is_router(self) -> bool:
@@ -151,6 +152,19 @@ def _depends_on(value: Any, where: str) -> dict[str, str]:
     raise ConfigError(f"{where}: expected a list or a mapping, got {value!r}")
 
 
+_DURATION_RE = re.compile(r"(\d+(?:\.\d+)?)(us|ms|s|m|h)")
+_UNIT_S = {"us": 1e-6, "ms": 1e-3, "s": 1.0, "m": 60.0, "h": 3600.0}
+
+
+def _duration_s(value: Any, where: str) -> float:
+    """A compose duration (`30s`, `1m30s`, `500ms`) in seconds."""
+    text = str(value)
+    parts = _DURATION_RE.findall(text)
+    if not parts or "".join(n + u for n, u in parts) != text:
+        raise ConfigError(f"{where}: {text!r} is not a duration like 10s, 1m30s or 500ms")
+    return sum(float(n) * _UNIT_S[u] for n, u in parts)
+
+
 def _build_context(build: Any, directory: Path) -> Path | None:
     if build is None:
         return None
@@ -196,6 +210,7 @@ def load_compose(path: str | Path, env: dict[str, str] | None = None) -> Compose
             restart=str(spec.get("restart", "no")),
             profiles=[str(p) for p in spec.get("profiles") or []],
             build_context=_build_context(spec.get("build"), path.parent),
+            stop_grace_s=_duration_s(spec.get("stop_grace_period", "10s"), f"{where}.stop_grace_period"),
         )
     for svc in services.values():
         for dep in svc.depends_on:
@@ -308,6 +323,7 @@ class LocalProcess:
     restart: str
     depends_on: dict[str, str]
     healthcheck: list[str] | None
+    stop_grace_s: float = 10.0
 
 
 def _hiermap_argv(args: list[str]) -> list[str]:
@@ -352,7 +368,9 @@ def plan_local(
             cmd = svc.healthcheck
             mapped = [mapper.value(a, svc) for a in (cmd[1:] if cmd[0] == "hiermap" else cmd)]
             health = _hiermap_argv(mapped) if cmd[0] == "hiermap" else mapped
-        plans.append(LocalProcess(svc.name, argv, env, cwd, svc.restart, svc.depends_on, health))
+        plans.append(
+            LocalProcess(svc.name, argv, env, cwd, svc.restart, svc.depends_on, health, svc.stop_grace_s)
+        )
     return plans, mapper
 
 

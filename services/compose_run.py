@@ -166,9 +166,11 @@ class Supervisor:
         self.stop_all()
         return RunResult(ok, message, dict(self.exit_codes), dict(self.restarts))
 
-    def stop_all(self, grace_s: float = 5.0) -> None:
-        """SIGTERM every process group we started, SIGKILL those still running `grace_s` later."""
+    def stop_all(self) -> None:
+        """SIGTERM every process group we started, SIGKILL those still running after the largest
+        `stop_grace_period` of them (so a recorder can finish its file)."""
         procs = list(self.procs.items())[::-1]
+        grace_s = max((self.plans[name].stop_grace_s for name, _ in procs), default=0.0)
         for _, proc in procs:
             if proc.poll() is None:
                 with contextlib.suppress(ProcessLookupError):

@@ -82,6 +82,7 @@ def test_plan_maps_router_endpoints_paths_and_configs(tmp_path: Path) -> None:
         "bayes",
     ]
     assert all(p.cwd == str(REPO) for p in plans)
+    assert by_name["ugv1-recorder"].stop_grace_s == 30.0 and bayes.stop_grace_s == 10.0  # compose default
 
 
 def test_endpoint_and_path_rules(tmp_path: Path) -> None:
@@ -129,6 +130,7 @@ def test_endpoint_and_path_rules(tmp_path: Path) -> None:
             "must be ['-c', FILE]",
         ),
         ({"services": {"a": {"image": "redis:7"}}}, "cannot run it as a local process"),
+        ({"services": {"a": {"build": ".", "stop_grace_period": "soon"}}}, "is not a duration like 10s"),
     ],
 )
 def test_bad_compose_files_raise_config_errors(tmp_path: Path, spec: dict, message: str) -> None:

@@ -105,6 +105,7 @@ def test_structure_uses_only_compose_spec_keys() -> None:
         for volume in spec.get("volumes") or []:
             source = volume.split(":")[0]
             assert source.startswith(".") or source in (COMPOSE.get("volumes") or {}), (name, volume)
+        assert DURATION.match(spec.get("stop_grace_period", "10s")), name
     # every long-running stage is health-checked, restarted on failure and waits for the router
     for name, spec in _hiermap_services().items():
         if "tools" in (spec.get("profiles") or []):
