@@ -74,7 +74,8 @@ class TopologicalFilter:
         self._travel = 0.0
         self._last_node_shift_m = 0.0
         self._model: EigenModel | None = None
-        self._logp = np.zeros(1)  # [T^0, mapped nodes 0..n-1]
+        self._logp = np.zeros(1)  # log posterior [T^0, mapped nodes 0..n-1]
+        self._p = np.ones(1)  # the same, normalised probabilities
         self._hyp = HypothesisTracker(HypothesisParams(cfg.open_threshold, cfg.hold_threshold, cfg.confirm_m,
                                                        cfg.reject_m, cfg.consistency_nodes))
 
@@ -106,8 +107,7 @@ class TopologicalFilter:
             self._node_start.append(label.travelled_m)
         if model is not None:
             self._model = model
-        p = np.exp(self._logp)
-        p = self._grow(p)
+        p = self._grow(self._p.copy())
         # ---- prediction ----
         n = p.shape[0] - 1
         if n > 0:
@@ -133,25 +133,30 @@ class TopologicalFilter:
         weight = cfg.obs_weight * min(1.0, step_m / cfg.evidence_spacing_m)
         m = self._model
         if n > 0 and weight > 0 and m is not None and eig.model_version == m.version:
-            ll_sub = submap_loglik(eig.w, m.submap_means, m.submap_spreads, cfg.observation_model,
-                                   cfg.var_floor)
             rows = np.searchsorted(m.submap_ids, self._tables(n)[3])
-            ll_nodes = ll_sub[rows]
             if (cfg.node_appearance and m.node_means is not None and len(m.node_ids) >= n
                     and int(m.node_ids[n - 1]) == n - 1):  # node rows are node ids 0..
                 ll_nodes = submap_loglik(eig.w, m.node_means[:n], m.submap_spreads[rows],
                                          cfg.observation_model, cfg.var_floor)
-            if cfg.unmapped_model == "recent" and len(m.submap_ids) > 0:
-                ll0 = float(ll_sub[-1]) + cfg.unmapped_offset
+                ll_last = submap_loglik(eig.w, m.submap_means[-1:], m.submap_spreads[-1:],
+                                        cfg.observation_model, cfg.var_floor)[0]
+            else:
+                ll_sub = submap_loglik(eig.w, m.submap_means, m.submap_spreads, cfg.observation_model,
+                                       cfg.var_floor)
+                ll_nodes, ll_last = ll_sub[rows], ll_sub[-1]
+            if cfg.unmapped_model == "recent":
+                ll0 = float(ll_last) + cfg.unmapped_offset
             else:
                 ll0 = background_loglik(eig.w, m.eigenvalues, cfg.observation_model, cfg.var_floor,
                                         cfg.thesis_unmapped_loglik) + cfg.unmapped_offset
             logp[0] += weight * ll0
             logp[1:] += weight * ll_nodes
         top = float(np.max(logp))
-        logp -= top + float(np.log(np.sum(np.exp(logp - top))))
-        self._logp = logp
-        return self._belief(label, step_m)
+        q = np.exp(logp - top)
+        z = float(np.sum(q))
+        self._logp = logp - (top + float(np.log(z)))
+        self._p = q / z
+        return self._belief(label, step_m, self._p)
 
     # -- internals -------------------------------------------------------------------------------------
     def _grow(self, p: np.ndarray) -> np.ndarray:
@@ -185,9 +190,9 @@ class TopologicalFilter:
             self._cache_n = n
         return self._cache
 
-    def _belief(self, label: Label, step_m: float) -> tuple[Belief, tuple[LoopEvent, ...]]:
+    def _belief(self, label: Label, step_m: float, p: np.ndarray) -> tuple[Belief, tuple[LoopEvent, ...]]:
+        """Belief from the normalised posterior p = [T^0, nodes]."""
         cfg = self.cfg
-        p = np.exp(self._logp)
         n = p.shape[0] - 1
         best, conf, topk = NO_NODE, 0.0, ()
         best_sub = NO_NODE
