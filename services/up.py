@@ -37,7 +37,7 @@ def run_up(
     pipeline_config: str | None = None,
     limit: int | None = None,
     log_dir: str | None = None,
-    timeout_s: float = 600.0,
+    timeout_s: float | None = None,
     window: int | None = None,
 ) -> dict[str, dict[str, Any]]:
     from rich.console import Console
@@ -52,7 +52,10 @@ def run_up(
 
         if not Path(replay).is_file():
             raise InputError(f"--replay {replay!r} does not exist (bundled ones: recordings/*.mcap)")
-        has_image = bool(recording_info(replay).get("has_image"))
+        info = recording_info(replay)
+        has_image = bool(info.get("has_image"))
+        if timeout_s is None:
+            timeout_s = replay_deadline_s(info, rate, hz, limit)
     if pipeline_config and not Path(pipeline_config).is_file():
         raise InputError(f"--pipeline-config {pipeline_config!r} does not exist")
 
@@ -106,11 +109,25 @@ def run_up(
             if window:
                 args += ["--window", str(window)]
             system.start_service("ingest", v, args)
-        follow(system, vs, timeout_s, console)
+        follow(system, vs, timeout_s or 600.0, console)
         elapsed = time.monotonic() - t_replay
         summary = summarise(system, vs, elapsed)
         print_summary(summary, console, record, vs)
     return summary
+
+
+def replay_deadline_s(info: dict[str, Any], rate: str, hz: float | None, limit: int | None) -> float:
+    """Default deadline of a replay: its paced duration (stamps / rate, or frames / hz) plus 10 min."""
+    frames = min(int(info.get("frames") or 0), limit or 10**12)
+    if hz:
+        paced = frames / hz
+    elif rate != "max":
+        paced = (
+            float(info.get("duration_s") or 0.0) * frames / max(1, int(info.get("frames") or 1)) / float(rate)
+        )
+    else:
+        paced = 0.0
+    return paced + 600.0
 
 
 def follow(system: System, vehicles: list[str], timeout_s: float, console: Any) -> None:

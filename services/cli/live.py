@@ -94,7 +94,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         pipeline_config: str | None = typer.Option(None, help="PipelineConfig YAML/JSON for the stages."),
         limit: int | None = typer.Option(None, help="Replay only the first N frames."),
         log_dir: str | None = typer.Option(None, help="Directory for the processes' logs (default: temp)."),
-        timeout: float = typer.Option(600.0, help="Deadline for the whole replay, seconds."),
+        timeout: float | None = typer.Option(
+            None, help="Deadline of the replay, seconds (default: its paced duration + 600)."
+        ),
     ) -> None:
         """Start the router and every service as separate processes, replay, summarise, stop.
 
