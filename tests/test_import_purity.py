@@ -21,3 +21,12 @@ def test_cli_version() -> None:
         [sys.executable, "-m", "services.cli", "--version"], capture_output=True, text=True, check=True
     )
     assert out.stdout.startswith("hiermap ")
+
+
+def test_cli_usage_error_is_a_message_not_a_traceback() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "services.cli", "no-such-command"], capture_output=True, text=True
+    )
+    assert out.returncode == 2
+    assert "No such command" in out.stderr
+    assert "Traceback" not in out.stderr
