@@ -102,7 +102,12 @@ class RecordingWriter:
         metadata: dict[str, str] | None = None,
         foxglove: bool = True,
         prefix: str = "hiermap",
+        foxglove_scan_every: int = 1,
     ) -> None:
+        if foxglove_scan_every < 1:
+            raise InputError(f"foxglove_scan_every: must be >= 1, got {foxglove_scan_every}")
+        self.foxglove_scan_every = foxglove_scan_every
+        self._scan_count: dict[str, int] = {}
         self.path = Path(path)
         self.vehicle = vehicle
         self.prefix = prefix
@@ -221,23 +226,11 @@ class RecordingWriter:
             pose = msg.gt_pose.copy() if msg.gt_pose is not None else np.zeros(3)
         pose = _compose(pose, msg.odom_delta)
         self._dead_reckoned[v] = pose
-        ranges = np.where(np.isfinite(msg.ranges_m), msg.ranges_m, 0.0).astype(np.float64)
-        n = msg.ranges_m.shape[0]
         stamp = fg.time(frame.stamp_s)
-        self.write_foxglove(
-            f"/{v}/scan",
-            "foxglove.LaserScan",
-            {
-                "timestamp": stamp,
-                "frame_id": WORLD_FRAME,
-                "pose": fg.pose2d(*pose),
-                "start_angle": msg.angle_min_rad,
-                "end_angle": msg.angle_min_rad + (n - 1) * msg.angle_increment_rad,
-                "ranges": np.round(ranges, 4).tolist(),
-                "intensities": [],
-            },
-            frame.stamp_s,
-        )
+        count = self._scan_count.get(v, 0)
+        self._scan_count[v] = count + 1
+        if count % self.foxglove_scan_every == 0:
+            self._write_foxglove_scan(v, msg, pose, frame.stamp_s)
         self.write_foxglove(
             f"/{v}/odom",
             "foxglove.PoseInFrame",
@@ -251,6 +244,24 @@ class RecordingWriter:
                 {"timestamp": stamp, "frame_id": WORLD_FRAME, "pose": fg.pose2d(*msg.gt_pose)},
                 frame.stamp_s,
             )
+
+    def _write_foxglove_scan(self, v: str, msg: Frame, pose: np.ndarray, stamp_s: float) -> None:
+        ranges = np.where(np.isfinite(msg.ranges_m), msg.ranges_m, 0.0).astype(np.float64)
+        n = msg.ranges_m.shape[0]
+        self.write_foxglove(
+            f"/{v}/scan",
+            "foxglove.LaserScan",
+            {
+                "timestamp": fg.time(stamp_s),
+                "frame_id": WORLD_FRAME,
+                "pose": fg.pose2d(*pose),
+                "start_angle": msg.angle_min_rad,
+                "end_angle": msg.angle_min_rad + (n - 1) * msg.angle_increment_rad,
+                "ranges": np.round(ranges, 4).tolist(),
+                "intensities": [],
+            },
+            stamp_s,
+        )
 
     @_locked
     def write_image(self, image: core.GeoImage, *, uav: str = "uav1", stamp_s: float = 0.0) -> None:

@@ -105,6 +105,18 @@ def test_foxglove_channels_and_info(tmp_path: Path) -> None:
     assert img.origin_xy_m.tolist() == [3.5, -2.0] and img.m_per_px == 0.25 and img.source == "sat"
 
 
+def test_foxglove_scans_can_be_decimated_while_poses_stay_dense(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    with RecordingWriter(path, foxglove_scan_every=4) as rec:
+        for f in synthetic_frames(10):
+            rec.write_frame(f)
+    ch = recording_info(path)["channels"]
+    assert ch["/ugv1/scan"]["count"] == 3  # frames 0, 4, 8
+    assert ch["/ugv1/odom"]["count"] == 10 and ch["hiermap/ugv1/frame"]["count"] == 10
+    with pytest.raises(InputError, match="foxglove_scan_every"):
+        RecordingWriter(tmp_path / "bad.mcap", foxglove_scan_every=0)
+
+
 def test_no_ground_truth_and_no_foxglove(tmp_path: Path) -> None:
     path = tmp_path / "plain.mcap"
     with RecordingWriter(path, foxglove=False, vehicle="ugv2") as rec:

@@ -86,6 +86,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         speed_mps: float | None = typer.Option(None, "--speed-mps", help="Nominal vehicle speed (m/s)."),
         config: Path | None = typer.Option(None, help="JSON file with JungleConfig/OsmConfig fields."),
         foxglove: bool = typer.Option(True, help="Also write Foxglove scan/odom/gt/image channels."),
+        foxglove_scan_every: int = typer.Option(
+            1, "--foxglove-scan-every", min=1, help="Write every N-th scan to Foxglove (smaller files)."
+        ),
     ) -> None:
         """Simulate laser + odometry runs with ground truth and a georeferenced top-view image.
 
@@ -147,7 +150,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                 if k in r.metadata:
                     meta[f"{r.vehicle}.{k}"] = r.metadata[k]
         order = sorted(((f.stamp_s, i, j) for i, r in enumerate(runs) for j, f in enumerate(r.frames)))
-        with RecordingWriter(output, vehicle=runs[0].vehicle, metadata=meta, foxglove=foxglove) as w:
+        with RecordingWriter(
+            output, vehicle=runs[0].vehicle, metadata=meta, foxglove=foxglove,
+            foxglove_scan_every=foxglove_scan_every,
+        ) as w:
             w.write_image(runs[0].image)
             for _, i, j in order:
                 w.write_frame(runs[i].frames[j], vehicle=runs[i].vehicle)
