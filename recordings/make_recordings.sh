@@ -26,8 +26,8 @@ if [[ "${1:-}" != "--table" ]]; then
   if "$PY" -m services.cli sim --help >/dev/null 2>&1; then
     # --no-foxglove keeps the files small (the Foxglove channels double the size); seed 2 gives
     # 3 same-direction + 1 opposite-direction revisits within 1 km.
-    hiermap sim -o recordings/jungle.mcap --length-m 1000 --seed 2 --no-foxglove
-    hiermap sim --osm "$OSM/monaco.osm.gz" -o recordings/monaco.mcap --no-foxglove
+    hiermap sim -o recordings/jungle.mcap --length-m 1000 --seed 2 --foxglove-scan-every 10
+    hiermap sim --osm "$OSM/monaco.osm.gz" -o recordings/monaco.mcap --foxglove-scan-every 10
   else
     echo "hiermap sim is not available: skipped jungle.mcap and monaco.mcap" >&2
   fi

@@ -57,7 +57,7 @@ def test_table_lists_every_bundled_file_and_the_script_runs_its_commands() -> No
 @pytest.mark.parametrize("row", ROWS, ids=_file)
 def test_bundled_file_matches_its_table_row(row: dict[str, str]) -> None:
     path = RECORDINGS / _file(row)
-    assert path.stat().st_size < 5e6, f"{path.name} is too big to bundle"
+    assert path.stat().st_size < 8e6, f"{path.name} is too big to bundle (keep bundled files under 8 MB)"
     info = recording_info(path)
     assert info["frames"] == int(row["frames"])
     assert info["beams"] == int(row["beams"])
