@@ -172,11 +172,9 @@ def _build_context(build: Any, directory: Path) -> Path | None:
     return (directory / context).resolve()
 
 
-def load_compose(path: str | Path, env: dict[str, str] | None = None) -> ComposeProject:
-    """Parse and validate a compose file (the subset of the compose spec this project uses)."""
+def _read_yaml(path: Path) -> dict[str, Any]:
     import yaml
 
-    path = Path(path).resolve()
     if not path.is_file():
         raise ConfigError(f"compose file {str(path)!r} does not exist")
     try:
@@ -185,6 +183,35 @@ def load_compose(path: str | Path, env: dict[str, str] | None = None) -> Compose
         raise ConfigError(f"compose file {str(path)!r} is not valid YAML: {exc}") from None
     if not isinstance(raw, dict) or not isinstance(raw.get("services"), dict) or not raw["services"]:
         raise ConfigError(f"compose file {str(path)!r}: needs a non-empty top-level 'services:' mapping")
+    return raw
+
+
+def _merge(base: Any, over: Any, key: str = "") -> Any:
+    """Compose's merge of an override file: mappings merge recursively, `environment` by variable,
+    `volumes` by container target; `command`, `entrypoint`, `healthcheck.test` and other scalars
+    and lists are replaced."""
+    if isinstance(base, dict) and isinstance(over, dict):
+        out = dict(base)
+        for k, v in over.items():
+            out[k] = _merge(base[k], v, k) if k in base else v
+        return out
+    if key == "environment":
+        return {**_environment(base, key), **_environment(over, key)}
+    if key == "volumes" and isinstance(base, list) and isinstance(over, list):
+        target = lambda v: v.get("target") if isinstance(v, dict) else str(v).split(":")[1]  # noqa: E731
+        replaced = {target(v) for v in over}
+        return [v for v in base if target(v) not in replaced] + list(over)
+    return over
+
+
+def load_compose(path: str | Path | list[str | Path], env: dict[str, str] | None = None) -> ComposeProject:
+    """Parse and validate a compose file, or a base file plus override files (`-f a.yml -f b.yml`),
+    in the subset of the compose spec this project uses. Relative paths are relative to the first."""
+    paths = [Path(p).resolve() for p in (path if isinstance(path, list) else [path])]
+    raw = _read_yaml(paths[0])
+    for extra in paths[1:]:
+        raw = _merge(raw, _read_yaml(extra))
+    path = paths[0]
     raw = _interpolate(raw, dict(os.environ) if env is None else env)
     named_volumes = list((raw.get("volumes") or {}).keys())
     services = {}

@@ -221,14 +221,15 @@ class ScenarioWatcher:
             elif getattr(msg, "service", None) == "ingest" and msg.counters.get("done") == 1:
                 self.last_frame[vehicle] = int(msg.counters["last_frame_seq"])
 
-    def open(self, deadline_s: float) -> None:
-        """Open the session, retrying until the router accepts or `deadline_s` (monotonic) passes."""
+    def open(self, deadline_s: float, gave_up: Any = None) -> None:
+        """Open the session, retrying until the router accepts, `deadline_s` (monotonic) passes or
+        `gave_up()` (e.g. "the router process exited") is true."""
         import zenoh
 
         conf = zenoh.Config.from_file(self.config_path)
         conf.insert_json5("connect/timeout_ms", "0")
         last: Exception | None = None
-        while time.monotonic() < deadline_s:
+        while time.monotonic() < deadline_s and not (gave_up is not None and gave_up()):
             try:
                 self._session = zenoh.open(conf)
                 break

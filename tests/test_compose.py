@@ -85,6 +85,28 @@ def test_plan_maps_router_endpoints_paths_and_configs(tmp_path: Path) -> None:
     assert by_name["ugv1-recorder"].stop_grace_s == 30.0 and bayes.stop_grace_s == 10.0  # compose default
 
 
+def test_override_files_merge_like_compose(tmp_path: Path) -> None:
+    base = {
+        "services": {
+            "a": {
+                "build": ".",
+                "command": ["x", "1"],
+                "environment": ["K=1", "L=2"],
+                "volumes": ["./d:/d", "./e:/e"],
+                "depends_on": {"b": {"condition": "service_started"}},
+            },
+            "b": {"build": "."},
+        }
+    }
+    over = {"services": {"a": {"command": ["y"], "environment": {"L": "3", "M": "4"}, "volumes": ["./f:/e"]}}}
+    project = load_compose([_compose(tmp_path, base), _compose(tmp_path, over, "override.yml")], env={})
+    a = project.services["a"]
+    assert a.command == ["y"]  # replaced
+    assert a.environment == {"K": "1", "L": "3", "M": "4"}  # merged by variable
+    assert [(m.source, m.target) for m in a.mounts] == [("./d", "/d"), ("./f", "/e")]  # merged by target
+    assert a.depends_on == {"b": "service_started"} and "b" in project.services  # kept
+
+
 def test_endpoint_and_path_rules(tmp_path: Path) -> None:
     spec = {
         "services": {

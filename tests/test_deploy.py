@@ -237,7 +237,9 @@ def _load(path: Path) -> dict:
     return json.loads(str(zenoh.Config.from_file(str(path))))
 
 
-@pytest.mark.parametrize("path", sorted((DEPLOY / "zenoh").glob("*.json5")), ids=lambda p: p.name)
+@pytest.mark.parametrize(
+    "path", sorted((DEPLOY / "zenoh").glob("**/*.json5")), ids=lambda p: str(p.relative_to(DEPLOY / "zenoh"))
+)
 def test_every_zenoh_config_parses(path: Path) -> None:
     assert _load(path)["mode"] in ("router", "client")
 
@@ -287,3 +289,35 @@ def test_router_config_authenticates_everyone_and_every_user_has_a_policy() -> N
             assert all(re.fullmatch(r"hiermap/(uav/)?[a-z]+\d+/\*\*", k) for k in rule["key_exprs"]), rule[
                 "id"
             ]
+
+
+def test_tls_override_keeps_identities_and_access_control() -> None:
+    """deploy/docker-compose.tls.yml merged onto the base file (as `docker compose -f A -f B`): every
+    participant on a TLS endpoint with its own certificate, the same users and the same ACL."""
+    from services.compose import load_compose
+
+    project = load_compose([DEPLOY / "docker-compose.yml", DEPLOY / "docker-compose.tls.yml"], env={})
+    assert set(project.services) == set(SERVICES)
+    router = project.services["router"]
+    assert router.command == ["-c", "/etc/zenoh/tls/router.json5"]
+    tls_router = _load(DEPLOY / "zenoh" / "tls" / "router.json5")
+    plain_router = _load(DEPLOY / "zenoh" / "router.json5")
+    assert tls_router["access_control"] == plain_router["access_control"]
+    assert tls_router["transport"]["auth"] == plain_router["transport"]["auth"]
+    assert tls_router["listen"]["endpoints"] == ["tls/0.0.0.0:7447"]
+    assert tls_router["transport"]["link"]["tls"]["enable_mtls"] is True
+    for svc in project.services.values():
+        targets = {m.target: m for m in svc.mounts}
+        assert targets["/etc/hiermap/certs"].source == "./tls/out" and targets["/etc/hiermap/certs"].read_only
+        if svc.is_router:
+            continue
+        conf = _load(DEPLOY / "zenoh" / "tls" / Path(svc.environment["ZENOH_CONFIG"]).name)
+        assert svc.environment["ZENOH_CONFIG"].startswith("/etc/zenoh/tls/"), svc.name
+        user = conf["transport"]["auth"]["usrpwd"]
+        tls = conf["transport"]["link"]["tls"]
+        assert conf["connect"]["endpoints"] == ["tls/router:7447"] and USERS[user["user"]] == user["password"]
+        assert tls["connect_certificate"] == f"/etc/hiermap/certs/{user['user']}.pem", svc.name
+        assert svc.name.split("-")[0] == user["user"], svc.name
+        if "HIERMAP_CONNECT" in svc.environment:
+            assert svc.environment["HIERMAP_CONNECT"] == "tls/router:7447"
+        assert "/etc/zenoh" in targets and "/etc/hiermap/certs" in targets  # merged, not replaced

@@ -30,15 +30,20 @@ _HELP = (
     "of the x-hiermap.observer service, a belief for its last frame arrived "
     "(with --exit-code-from: when that service exits 0). Exit 0 when complete; otherwise exit 2 "
     "naming the failing service with its last log lines. Every process is stopped at the end.\n\n"
-    "Example:  hiermap compose-run deploy/docker-compose.yml --timeout 300"
+    "Examples:\n\n"
+    "  hiermap compose-run deploy/docker-compose.yml --timeout 300\n\n"
+    "  hiermap compose-run deploy/docker-compose.yml deploy/docker-compose.tls.yml   # TLS override"
 )
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
     @app.command("compose-run", help=_HELP)
     def compose_run(
-        compose_file: Path = typer.Argument(
-            Path("deploy/docker-compose.yml"), help="The compose file to run (default: the deployed one)."
+        compose_files: list[Path] = typer.Argument(
+            None,
+            help="Compose file, then override files merged onto it as with `docker compose -f A -f B` "
+            "(default: deploy/docker-compose.yml).",
+            show_default=False,
         ),
         timeout: float = typer.Option(600.0, "--timeout", min=1, help="Deadline of the whole scenario, s."),
         run_dir: Path | None = typer.Option(
@@ -60,7 +65,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         from services.compose import load_compose, plan_local
         from services.compose_run import ScenarioWatcher, Supervisor
 
-        project = load_compose(compose_file)
+        files = list(compose_files or [Path("deploy/docker-compose.yml")])
+        compose_file = files[0]
+        project = load_compose(files)
         base = run_dir or Path(tempfile.mkdtemp(prefix="hiermap-compose-"))
         base.mkdir(parents=True, exist_ok=True)
         plans, mapper = plan_local(project, base, tuple(profile))
@@ -96,7 +103,11 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             import time
 
             if watcher is not None and name in routers:
-                watcher.open(time.monotonic() + 30)
+                router = supervisor.procs[name]
+                try:
+                    watcher.open(time.monotonic() + 30, gave_up=lambda: router.poll() is not None)
+                except HiermapError as exc:
+                    raise ComposeRunError(f"{exc}; router log:\n{supervisor.log_tail(name)}") from None
 
         vehicles = sorted(v for v in ingests.values() if v)
 
