@@ -304,7 +304,7 @@ def start_system(
     log_dir: str | Path | None = None,
     services: tuple[str, ...] = PIPELINE,
     extra: Callable[[str, str], list[str]] | None = None,
-    deadline_s: float = 60.0,
+    deadline_s: float = 120.0,
 ):
     """Router + `services` per vehicle, all alive; yields a `System`; stops everything on exit."""
     tmp = None

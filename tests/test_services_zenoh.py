@@ -19,6 +19,7 @@ import pytest
 from services.catalog import PIPELINE
 from services.compare import diff_outputs, recorded_messages
 from services.launcher import System, child_env, start_system
+from services.stage import BLOCK
 
 pytestmark = pytest.mark.zenoh
 REC = str(Path(__file__).resolve().parents[1] / "recordings" / "aces.mcap")
@@ -259,7 +260,7 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
         }
         for suffix, payloads in bad.items():
             for payload, encoding in payloads:
-                s.put(f"hiermap/ugv1/{suffix}", payload, encoding=encoding)
+                s.put(f"hiermap/ugv1/{suffix}", payload, encoding=encoding, congestion_control=BLOCK)
         wait_done(system)
         from services.observe import collect_status
 
