@@ -41,7 +41,7 @@ class LcaiConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     # energy
     epsilon: float = Field(
-        0.25, ge=0, description="ε: weight of E_M (thesis 0.05 in its units; see docs/lcai.md)"
+        1.0, ge=0, description="ε: weight of E_M (thesis 0.05 in its units; see docs/lcai.md)"
     )
     sigma_px: float = Field(1.5, gt=0, description="σ_p of the Gaussian match residual, pixels (eq 4.34)")
     outlier_ratio: float = Field(0.2, gt=0, lt=1, description="ε of eq 4.34: uniform outlier share")
@@ -53,6 +53,7 @@ class LcaiConfig(BaseModel):
     loop_weight: float = Field(1.0, ge=0, description="w of the loop penalty C (eq 4.28)")
     loop_sigma_m: float = Field(0.5, gt=0, description="translational scale of the loop penalty")
     loop_sigma_rad: float = Field(0.05, gt=0, description="rotational scale of the loop penalty")
+    loop_trunc: float = Field(3.0, gt=0, description="cap of a loop's term, in σ (robust to wrong loops)")
     loop_relation: Literal["register", "coincide"] = Field(
         "register",
         description="pose relation a loop implies: 'register' aligns both clouds, 'coincide' = same origin",

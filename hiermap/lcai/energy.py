@@ -12,6 +12,9 @@
   z = 0 it is the thesis's "submap m coincides with submap 1"). Σ = diag(σ_l², σ_l², σ_r²).
   **Decision:** C also holds an optional prior on L(0) around the known start (the pose-graph peers
   have the same prior); `start_sigma_m = 0` leaves L(0) free as in the thesis.
+  **Decision (robust loops):** each loop's term is capped at w·loop_trunc² (a truncated quadratic,
+  the loop analogue of the outlier floor of eq 4.34), so a wrong loop relation cannot outweigh the
+  image; the snake gives a loop beyond the cap zero weight.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ class EnergyModel:
     loop_idx: np.ndarray
     loop_rel: np.ndarray
     loop_info: np.ndarray
+    loop_cap: float = np.inf
     start_pose: np.ndarray | None = None
     start_info: np.ndarray | None = None
 
@@ -82,7 +86,8 @@ class EnergyModel:
         b = poses[..., self.loop_idx[:, 1], :]
         d = relative(a, b) - self.loop_rel
         d[..., 2] = wrap_angle(d[..., 2])
-        return np.sum(d * d * self.loop_info, axis=(-1, -2))
+        per_loop = np.sum(d * d * self.loop_info, axis=-1)
+        return np.sum(np.minimum(per_loop, self.loop_cap), axis=-1)
 
     def start(self, poses: np.ndarray) -> np.ndarray:
         """Prior on L(0) around the known start (part of C; zero when no start prior is set)."""

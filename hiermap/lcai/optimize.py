@@ -24,11 +24,11 @@ from hiermap.lcai.image import (
     edge_map,
     match_cost_image,
     validate_image,
-    world_to_pixel,
 )
 from hiermap.lcai.poses import relative, transform_points
 from hiermap.lcai.register import loop_relation
 from hiermap.lcai.snake import Snake
+from hiermap.lcai.validate import coverage, loop_indices, validate_problem
 from hiermap.types import GeoImage, SubmapConfiguration
 
 log = logging.getLogger(__name__)
@@ -60,62 +60,6 @@ class LcaiResult:
     extra: dict = field(default_factory=dict)
 
 
-def _validate(conf: SubmapConfiguration, clouds: list[np.ndarray]) -> None:
-    poses = np.asarray(conf.poses, dtype=float)
-    n = poses.shape[0] if poses.ndim == 2 else -1
-    if poses.ndim != 2 or poses.shape[1] != 3 or n < 1:
-        raise LcaiError(f"config.poses: shape {poses.shape}; expected (n, 3) submap origins")
-    if not np.all(np.isfinite(poses)):
-        raise LcaiError("config.poses: contains NaN/inf; rebuild the configuration from finite odometry")
-    rel = np.asarray(conf.rel, dtype=float)
-    if rel.shape != (n - 1, 3) or not np.all(np.isfinite(rel)):
-        raise LcaiError(f"config.rel: shape {rel.shape} (or non-finite); expected ({n - 1}, 3)")
-    cov = np.asarray(conf.rel_cov, dtype=float)
-    if cov.shape != (n - 1, 3, 3) or not np.all(np.isfinite(cov)):
-        raise LcaiError(f"config.rel_cov: shape {cov.shape} (or non-finite); expected ({n - 1}, 3, 3)")
-    if n > 1 and np.min(np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1)))) <= 0:
-        raise LcaiError("config.rel_cov: a covariance is not positive definite; floor the variances")
-    if len(np.asarray(conf.submap_ids).reshape(-1)) != n:
-        raise LcaiError(f"config.submap_ids: {len(conf.submap_ids)} ids for {n} poses")
-    if len(clouds) != n:
-        raise LcaiError(f"clouds: {len(clouds)} clouds for {n} submaps; pass one (k, 2) array per submap")
-    for s, c in enumerate(clouds):
-        c = np.asarray(c)
-        if c.ndim != 2 or c.shape[1] != 2 or not np.all(np.isfinite(c)):
-            raise LcaiError(f"clouds[{s}]: shape {c.shape} (or non-finite); expected (k, 2) local points")
-    if sum(np.asarray(c).shape[0] for c in clouds) == 0:
-        raise LcaiError("clouds: every submap cloud is empty; nothing to match against the image")
-
-
-def _loop_indices(conf: SubmapConfiguration) -> np.ndarray:
-    loops = np.asarray(conf.loops, dtype=np.int64).reshape(-1, 2)
-    ids = np.asarray(conf.submap_ids, dtype=np.int64).reshape(-1)
-    where = {int(v): i for i, v in enumerate(ids)}
-    out = []
-    for a, b in loops:
-        for v in (a, b):
-            if int(v) not in where:
-                raise LcaiError(
-                    f"config.loops: pair ({a}, {b}) names unknown submap {v}; known ids {ids[0]}..{ids[-1]}"
-                )
-        if a == b:
-            raise LcaiError(f"config.loops: pair ({a}, {b}) joins a submap to itself")
-        out.append((where[int(a)], where[int(b)]))
-    return np.array(out, dtype=np.int64).reshape(-1, 2)
-
-
-def _coverage(image: GeoImage, poses: np.ndarray, clouds: list[np.ndarray]) -> float:
-    h, w = image.pixels.shape[:2]
-    inside = total = 0
-    for s, c in enumerate(clouds):
-        if c.shape[0] == 0:
-            continue
-        uv = world_to_pixel(image, transform_points(poses[s], c))
-        inside += int(np.sum((uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)))
-        total += c.shape[0]
-    return inside / max(total, 1)
-
-
 def _padded(clouds: list[np.ndarray], k_max: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     k = min(k_max, max(c.shape[0] for c in clouds))
@@ -137,7 +81,7 @@ def build_model(
     loop_rel: np.ndarray | None = None,
 ) -> tuple[EnergyModel, np.ndarray, np.ndarray]:
     """Energy model of a validated problem, edge map f (H, W) for the GVF, edge distance (H, W) pixels."""
-    loop_idx = _loop_indices(config)
+    loop_idx = loop_indices(config)
     poses0 = np.asarray(config.poses, dtype=float)
     edges, f = edge_map(image, cfg.edge_method, cfg.blur_px)
     dist = distance_px(edges)
@@ -180,6 +124,7 @@ def build_model(
         loop_info=cfg.loop_weight
         / np.array([cfg.loop_sigma_m**2, cfg.loop_sigma_m**2, cfg.loop_sigma_rad**2]),
     )
+    model.loop_cap = float(cfg.loop_weight * cfg.loop_trunc**2)
     if cfg.start_sigma_m > 0:
         model.start_pose = poses0[0].copy()
         model.start_info = 1.0 / np.array(
@@ -207,9 +152,9 @@ def optimize(
         np.asarray(c, dtype=float).reshape(-1, 2) if np.asarray(c).size == 0 else np.asarray(c, float)
         for c in clouds
     ]
-    _validate(config, clouds)
+    validate_problem(config, clouds)
     validate_image(image)
-    _loop_indices(config)  # raises on a loop naming an unknown submap
+    loop_indices(config)  # raises on a loop naming an unknown submap
     poses0 = np.asarray(config.poses, dtype=float)
     n = poses0.shape[0]
     empty = np.zeros(0)
@@ -227,7 +172,7 @@ def optimize(
             np.zeros((0, 3)),
             reason="chain of one submap: nothing to close, returned unoptimized",
         )
-    cov_share = _coverage(image, poses0, clouds)
+    cov_share = coverage(image, poses0, clouds)
     if cov_share < cfg.min_coverage:
         raise LcaiError(
             f"image: only {cov_share:.0%} of the submap points fall inside the image "

@@ -124,7 +124,8 @@ class Snake:
             rel, Ja, Jb = _pair_jacobians(poses[li[:, 0]], poses[li[:, 1]])
             r = rel - self.model.loop_rel
             r[:, 2] = wrap_angle(r[:, 2])
-            W = np.broadcast_to(np.diag(self.model.loop_info), (li.shape[0], 3, 3))
+            inlier = np.sum(r * r * self.model.loop_info, axis=1) < self.model.loop_cap
+            W = np.diag(self.model.loop_info)[None] * inlier[:, None, None]
             _accumulate(H, g, li[:, 0], li[:, 1], r, Ja, Jb, W, 2.0)
         if self.model.start_pose is not None and self.model.start_info is not None:
             d0 = poses[0] - self.model.start_pose

@@ -89,7 +89,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         json_out: Path | None = typer.Option(None, "--json", help="Write all results to this JSON file."),
         plots: Path | None = typer.Option(None, "--plots", help="Directory for the figures."),
         vehicle: str | None = typer.Option(None, "--vehicle", help="Vehicle (default: the only one)."),
-        epsilon: float = typer.Option(0.25, "--epsilon", min=0.0, help="Weight ε of the mapping energy."),
+        epsilon: float = typer.Option(1.0, "--epsilon", min=0.0, help="Weight ε of the mapping energy."),
         min_submap_m: float = typer.Option(
             40.0, "--min-submap-m", min=1.0, help="Shortest submap (m); the thesis has ≈60 m submaps."
         ),
