@@ -30,3 +30,18 @@ def test_cli_usage_error_is_a_message_not_a_traceback() -> None:
     assert out.returncode == 2
     assert "No such command" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_cli_exit_codes_of_commands_reach_the_shell() -> None:
+    # typer with standalone_mode=False returns typer.Exit's code instead of raising it.
+    code = (
+        "import sys, typer\n"
+        "from services import cli\n"
+        "@cli.app.command('exit-three', hidden=True)\n"
+        "def _e() -> None:\n"
+        "    raise typer.Exit(3)\n"
+        "sys.argv = ['hiermap', 'exit-three']\n"
+        "cli.main()\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 3, out.stderr

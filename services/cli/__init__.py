@@ -78,7 +78,8 @@ _register_all()
 def main() -> None:
     """Console-script entry point: the single error handler of the CLI."""
     try:
-        app(standalone_mode=False)
+        rc = app(standalone_mode=False)
+        sys.exit(rc if isinstance(rc, int) else 0)
     except HiermapError as exc:
         typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
         sys.exit(2)
