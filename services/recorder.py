@@ -51,7 +51,7 @@ class RecorderStage(StageLogic):
         self.store: dict[str, dict[int, list[tuple[bytes, str, Any, bytes]]]] = {}
         self.trimmed: dict[str, int] = {}  # per key: seqs below this were dropped from memory
         self.stamps: dict[int, float] = {}
-        self.unstamped: list[tuple[str, Any]] = []
+        self.unstamped: dict[int, list[tuple[str, Any]]] = {}  # seq -> messages waiting for their frame
         self.writer: Any = None
         self.counts: dict[str, int] = {}
         self.guard = VehicleGuard(settings.vehicle)
@@ -96,28 +96,36 @@ class RecorderStage(StageLogic):
             if isinstance(msg, Frame):
                 self.stamps[int(msg.seq)] = float(msg.stamp_s)
                 rt.diag.last_seq = max(rt.diag.last_seq, int(msg.seq))
-            self.unstamped.append((key, msg))
-            self._flush(final=False)
+            self._journal(key, msg)
 
-    def _flush(self, final: bool) -> None:
+    def _write(self, key: str, msg: Any, stamp: float) -> None:
+        if isinstance(msg, Frame):
+            self.writer.write_frame(msg.to_core(), vehicle=msg.vehicle)
+        else:
+            self.writer.write_message(key, msg, stamp)
+
+    def _journal(self, key: str, msg: Any) -> None:
+        """Append to the MCAP now when the log time (the frame's stamp) is known, else when it is."""
         if self.writer is None:
-            self.unstamped.clear()
             return
-        keep = []
-        for key, msg in self.unstamped:
-            stamp = (
-                getattr(msg, "stamp_s", None)
-                if isinstance(msg, (Frame, GeoImage))
-                else self.stamps.get(msg.seq)
-            )
-            if stamp is None and not final:
-                keep.append((key, msg))
-                continue
+        if isinstance(msg, (Frame, GeoImage)):
+            self._write(key, msg, float(msg.stamp_s))
             if isinstance(msg, Frame):
-                self.writer.write_frame(msg.to_core(), vehicle=msg.vehicle)
-            else:
-                self.writer.write_message(key, msg, float(stamp or 0.0))
-        self.unstamped = keep
+                for k, waiting in self.unstamped.pop(int(msg.seq), []):
+                    self._write(k, waiting, float(msg.stamp_s))
+            return
+        stamp = self.stamps.get(int(msg.seq))
+        if stamp is None:
+            self.unstamped.setdefault(int(msg.seq), []).append((key, msg))
+        else:
+            self._write(key, msg, stamp)
+
+    def _flush(self) -> None:
+        """At shutdown: messages whose frame never came are written with log time 0."""
+        for seq in sorted(self.unstamped):
+            for key, msg in self.unstamped[seq]:
+                self._write(key, msg, 0.0)
+        self.unstamped.clear()
 
     # ---- lifecycle --------------------------------------------------------------------------------
     def setup(self, runtime: StageRuntime) -> None:
@@ -157,7 +165,7 @@ class RecorderStage(StageLogic):
     def close(self) -> None:
         with self.lock:
             if self.writer is not None:
-                self._flush(final=True)
+                self._flush()
                 self.writer.close()
                 log.info("recorder wrote %s", self.settings.output)
                 self.writer = None
