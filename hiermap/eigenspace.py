@@ -14,7 +14,8 @@ number of frames. In the new basis U (d×λ), the submap Gaussians need no re-pr
 * σ^i = 1/(f_i−1) Σ_j ‖Uᵀ(s_ij − s̄_i)‖² = tr(Uᵀ M_i U)/(f_i−1) = ⟨M_i, UUᵀ⟩_F/(f_i−1)   (eq 3.21)
 
 the Frobenius product computed for all submaps as one (n_submaps × d(d+1)/2) mat-vec. Per node only
-f and Σs are kept, giving node means Uᵀ(s̄_node − Ψ) (the node-appearance extension). Frames
+f and Σs are kept, giving node means Uᵀ(s̄_node − Ψ), plus one raw exemplar frame per
+`exemplar_spacing_m` of travel, projected at each rebuild (cost grows with travel, not frames). Frames
 between rebuilds are projected with the current basis, W = Uᵀ(s − Ψ) (eq 3.12–3.13).
 """
 
@@ -37,6 +38,8 @@ class EigenspaceConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     n_components: int = Field(40, ge=1, description="λ, leading eigenvectors kept (thesis: 20–80)")
     clip_range_m: float | None = Field(20.0, gt=0, description="clip ranges before PCA (None: max range)")
+    exemplar_spacing_m: float | None = Field(2.0, gt=0, description="keep one raw frame per this much "
+                                             "travel as a node exemplar (None: no exemplars)")
     feature: str = Field("sorted", pattern="^(ranges|sorted)$",
                          description="ranges: the scan as is (thesis); sorted: ranges in increasing order")
 
@@ -73,6 +76,9 @@ class Eigenspace:
         self._triu: tuple[np.ndarray, np.ndarray] | None = None
         self._node_id = -1
         self._node_n = 0
+        self._ex_nodes: list[int] = []
+        self._ex = np.zeros((0, 0), np.float32)  # (capacity, d) raw exemplar frames
+        self._ex_last_m = -np.inf
         self._node_S1: np.ndarray | None = None
         self._node_ids: list[int] = []
         self._node_counts: list[int] = []
@@ -121,6 +127,7 @@ class Eigenspace:
             self._cur_id, self._cur_n = label.submap_id, 0
             self._cur_S1 = np.zeros(self._d)
             self._cur_S2 = np.zeros((self._d, self._d), order="F")
+        self._keep_exemplar(s, label)
         sp = s - self._K
         self._node_n += 1
         self._node_S1 += sp
@@ -137,6 +144,21 @@ class Eigenspace:
         self._S1, self._S2 = np.zeros(d), np.zeros((d, d), order="F")
         self._triu = np.triu_indices(d)
         self._scatter = np.zeros((8, d * (d + 1) // 2), np.float32)
+        self._ex = np.zeros((64, d), np.float32)
+
+    def _keep_exemplar(self, s: np.ndarray, label: Label) -> None:
+        spacing = self.cfg.exemplar_spacing_m
+        if spacing is None:
+            return
+        new_node = not self._ex_nodes or self._ex_nodes[-1] != label.node_id
+        if not (new_node or label.travelled_m - self._ex_last_m >= spacing):
+            return
+        k = len(self._ex_nodes)
+        if k == self._ex.shape[0]:
+            self._ex = np.concatenate([self._ex, np.zeros((max(64, k), s.shape[0]), np.float32)])
+        self._ex[k] = s
+        self._ex_nodes.append(label.node_id)
+        self._ex_last_m = label.travelled_m
 
     def _close_submap(self) -> None:
         f, S1, S2 = self._cur_n, self._cur_S1, self._cur_S2
@@ -177,8 +199,14 @@ class Eigenspace:
         spreads = np.where(counts > 1, np.maximum(tr, 0.0) / np.maximum(counts - 1, 1), 0.0)
         means = (np.asarray(self._means) - self._mean) @ U
         node_means = (np.asarray(self._node_means) - self._mean) @ U
+        k_ex = len(self._ex_nodes)
+        ex_w = None
+        if k_ex:
+            ex_w = (self._ex[:k_ex] @ U.astype(np.float32)).astype(np.float64) - self._mean @ U
         return EigenModel(version=self._version, seq=seq, mean=self._mean.copy(), basis=U.copy(),
                           submap_ids=np.asarray(self._ids, np.int64), submap_means=means,
                           submap_spreads=spreads, submap_counts=counts, eigenvalues=evals,
                           node_ids=np.asarray(self._node_ids, np.int64), node_means=node_means,
-                          node_counts=np.asarray(self._node_counts, np.int64))
+                          node_counts=np.asarray(self._node_counts, np.int64),
+                          exemplar_nodes=np.asarray(self._ex_nodes, np.int64) if k_ex else None,
+                          exemplar_w=ex_w)

@@ -101,6 +101,8 @@ class EigenModel:
     node_ids: np.ndarray | None = None  # (m,) int64 nodes of the completed submaps
     node_means: np.ndarray | None = None  # (m, lambda) mean eigenframe of each node (node appearance)
     node_counts: np.ndarray | None = None  # (m,) frames per node
+    exemplar_nodes: np.ndarray | None = None  # (k,) int64 node of each stored exemplar frame (sorted)
+    exemplar_w: np.ndarray | None = None  # (k, lambda) exemplar frames projected in this basis
 
 
 @dataclass(frozen=True)

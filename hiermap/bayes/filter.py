@@ -34,9 +34,11 @@ TINY = 1e-300
 class BayesConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     observation_model: str = Field("gaussian", pattern="^(gaussian|thesis)$")
-    node_appearance: bool = Field(True, description="nodes use their own mean eigenframe (with their "
-                                  "submap's spread) instead of the submap mean (thesis eq 3.29)")
-    obs_weight: float = Field(0.2, ge=0, description="tempering of the log-likelihood per frame")
+    node_appearance: str = Field("exemplars", pattern="^(none|mean|exemplars)$",
+                                 description="none: node = its submap's Gaussian (thesis eq 3.29); mean: "
+                                 "the node's mean eigenframe; exemplars: its nearest exemplar frame")
+    exemplar_var_scale: float = Field(0.5, gt=0, description="exemplar kernel variance / submap variance")
+    obs_weight: float = Field(0.3, ge=0, description="tempering of the log-likelihood per frame")
     evidence_spacing_m: float = Field(1.0, gt=0, description="travel that counts as one full observation")
     var_floor: float = Field(1e-3, gt=0, description="floor on per-dimension variances")
     unmapped_offset: float = Field(0.0, description="added to the T^0 log-likelihood (before weighting)")
@@ -134,16 +136,19 @@ class TopologicalFilter:
         m = self._model
         if n > 0 and weight > 0 and m is not None and eig.model_version == m.version:
             rows = np.searchsorted(m.submap_ids, self._tables(n)[3])
-            if (cfg.node_appearance and m.node_means is not None and len(m.node_ids) >= n
-                    and int(m.node_ids[n - 1]) == n - 1):  # node rows are node ids 0..
+            ll_last = submap_loglik(eig.w, m.submap_means[-1:], m.submap_spreads[-1:],
+                                    cfg.observation_model, cfg.var_floor)[0]
+            mode = cfg.node_appearance
+            if mode == "mean" and m.node_means is not None and len(m.node_ids) >= n \
+                    and int(m.node_ids[n - 1]) == n - 1:  # node rows are node ids 0..
                 ll_nodes = submap_loglik(eig.w, m.node_means[:n], m.submap_spreads[rows],
                                          cfg.observation_model, cfg.var_floor)
-                ll_last = submap_loglik(eig.w, m.submap_means[-1:], m.submap_spreads[-1:],
-                                        cfg.observation_model, cfg.var_floor)[0]
+            elif mode == "exemplars" and m.exemplar_nodes is not None:
+                ll_nodes = self._exemplar_loglik(eig.w, m, n, rows)
             else:
                 ll_sub = submap_loglik(eig.w, m.submap_means, m.submap_spreads, cfg.observation_model,
                                        cfg.var_floor)
-                ll_nodes, ll_last = ll_sub[rows], ll_sub[-1]
+                ll_nodes = ll_sub[rows]
             if cfg.unmapped_model == "recent":
                 ll0 = float(ll_last) + cfg.unmapped_offset
             else:
@@ -159,6 +164,20 @@ class TopologicalFilter:
         return self._belief(label, step_m, self._p)
 
     # -- internals -------------------------------------------------------------------------------------
+    def _exemplar_loglik(self, w: np.ndarray, m: EigenModel, n: int, rows: np.ndarray) -> np.ndarray:
+        """(n,) per node: the best of its exemplars' likelihoods (its submap's spread); −inf if none."""
+        ex_nodes = m.exemplar_nodes
+        k = int(np.searchsorted(ex_nodes, n))  # exemplars of the first n nodes (sorted node ids)
+        out = np.full(n, -np.inf)
+        if k == 0:
+            return out
+        nodes = ex_nodes[:k]
+        spreads = self.cfg.exemplar_var_scale * m.submap_spreads[rows[nodes]]
+        ll = submap_loglik(w, m.exemplar_w[:k], spreads, self.cfg.observation_model, self.cfg.var_floor)
+        starts = np.flatnonzero(np.r_[True, nodes[1:] != nodes[:-1]])
+        out[nodes[starts]] = np.maximum.reduceat(ll, starts)
+        return out
+
     def _grow(self, p: np.ndarray) -> np.ndarray:
         """Admit the next nodes once their submap is modelled and they lie `exclusion_m` behind (O(1))."""
         m = self._model
