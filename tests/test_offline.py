@@ -107,3 +107,21 @@ def test_ablate_smoke(short: Path, tmp_path: Path) -> None:
     assert doc["variants"]["lambda=3"]["overrides"] == {"eigenspace.n_components": 3}
     assert "radius_3.0" in doc["variants"]["default"]
     assert "| default |" in res.stdout
+
+
+def test_eval_table_from_result_files(tmp_path: Path) -> None:
+    from services.cli.evaluation import results_markdown
+
+    block = {"recall_at_100p": 0.5, "f1_max": 0.75, "pr_auc": 0.6, "n_revisits": 12, "ms_per_frame": 3.0,
+             "frame_level": {"recall_at_100p": 0.25, "f1_max": 0.5, "pr_auc": 0.4}}
+    doc = {"n_frames": 40, "radius_3.0": {"hiermap": block, "histogram": {**block, "f1_max": None}}}
+    md = results_markdown({"toy": doc})
+    assert "| toy | 40 | 12 | 0.50 / **0.75** / 0.60 (0.25 / 0.50 / 0.40) | 0.50 / **–** / 0.60" in md
+    p = tmp_path / "toy.json"
+    p.write_text(json.dumps(doc))
+    res = cli("eval-table", str(p))
+    assert res.returncode == 0 and "| toy | 40 |" in res.stdout
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    res = cli("eval-table", str(bad))
+    assert res.returncode == 2 and "radius_" in res.stderr

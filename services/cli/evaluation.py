@@ -41,6 +41,52 @@ Example:  hiermap ablate recordings/intel.mcap --json out/ablation_intel.json --
 """
 
 
+TABLE_HELP = """Markdown tables (all methods x radii) from several `hiermap eval --json` files.
+
+One row per file (named by the file stem), one column per method; a cell is
+R@100%P / F1max / PR-AUC at node level, frame level in brackets; then a ms/frame table.
+
+Example:  hiermap eval-table out/intel.json out/aces.json > table.md
+"""
+
+METHOD_ORDER = ("hiermap", "scan_context", "histogram", "hist_icp", "eigen_nn", "seqslam")
+
+
+def results_markdown(docs: dict[str, dict]) -> str:
+    """Markdown tables of eval result documents {name: doc} (see docs/evaluation.md)."""
+    keys = {k for d in docs.values() for k in d if k.startswith("radius_")}
+    radii = sorted(keys, key=lambda k: float(k[7:]))
+    methods = [m for m in METHOD_ORDER if any(m in d.get(r, {}) for d in docs.values() for r in radii)]
+    out: list[str] = []
+    for r in radii:
+        out += [f"**r = {float(r[7:]):g} m**: R@100%P / F1max / PR-AUC at node level (frame level)", ""]
+        out.append("| log | frames | revisits | " + " | ".join(methods) + " |")
+        out.append("|" + " --- |" * (len(methods) + 3))
+        for name, d in docs.items():
+            block = d.get(r)
+            if not block:
+                continue
+            cells = []
+            for m in methods:
+                sc = block.get(m)
+                if sc is None:
+                    cells.append("–")
+                    continue
+                fl = sc["frame_level"]
+                cells.append(f"{_fmt(sc['recall_at_100p'], 2)} / **{_fmt(sc['f1_max'], 2)}** / "
+                             f"{_fmt(sc['pr_auc'], 2)} ({_fmt(fl['recall_at_100p'], 2)} / "
+                             f"{_fmt(fl['f1_max'], 2)} / {_fmt(fl['pr_auc'], 2)})")
+            n_rev = next(iter(block.values()))["n_revisits"]
+            out.append(f"| {name} | {d.get('n_frames', '–')} | {n_rev} | " + " | ".join(cells) + " |")
+        out.append("")
+    out += ["**ms/frame**", "", "| log | " + " | ".join(methods) + " |", "|" + " --- |" * (len(methods) + 1)]
+    for name, d in docs.items():
+        block = d.get(radii[0], {}) if radii else {}
+        ms = [_fmt(block.get(m, {}).get("ms_per_frame"), 1) for m in methods]
+        out.append(f"| {name} | " + " | ".join(ms) + " |")
+    return "\n".join(out) + "\n"
+
+
 def _finite(obj: Any) -> Any:
     """JSON-safe copy: NaN/inf -> None."""
     if isinstance(obj, dict):
@@ -162,6 +208,20 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:  # noqa: ARG001 - no
             made.append(plot_posterior(run.beliefs, ev.gt[r0], ev.nodes, plots / "posterior.png",
                                        title=f"{name}: posterior over nodes (top-k)"))
             console.print("plots -> " + ", ".join(str(p) for p in made))
+
+    @app.command("eval-table", help=TABLE_HELP)
+    def table_cmd(
+        results: list[Path] = typer.Argument(..., help="JSON files written by `hiermap eval --json`."),
+    ) -> None:
+        docs = {}
+        for p in results:
+            try:
+                docs[p.stem] = json.loads(p.read_text())
+            except (OSError, json.JSONDecodeError) as exc:
+                raise InputError(f"{p}: not a readable `hiermap eval --json` result ({exc})") from None
+            if not any(k.startswith("radius_") for k in docs[p.stem]):
+                raise InputError(f"{p}: has no radius_* blocks; write it with `hiermap eval ... --json {p}`")
+        typer.echo(results_markdown(docs), nl=False)
 
     @app.command("ablate", help=ABLATE_HELP)
     def ablate_cmd(
