@@ -140,13 +140,14 @@ class ProcessGroup:
                 self._force(child, deadline_s)
         return child.proc.returncode
 
-    def stop_all(self, deadline_s: float = 10.0) -> None:
-        """SIGINT to every child at once (newest first), then SIGKILL whatever outlives the deadline."""
-        for c in reversed(self.children):
+    def stop_all(self, deadline_s: float = 10.0, children: list[Child] | None = None) -> None:
+        """SIGINT (once) to every child at once, newest first, then SIGKILL whatever outlives the deadline."""
+        chosen = list(self.children if children is None else children)
+        for c in reversed(chosen):
             if c.proc.poll() is None:
                 c.proc.send_signal(signal.SIGINT)
         t_end = time.monotonic() + deadline_s
-        for c in reversed(self.children):
+        for c in reversed(chosen):
             try:
                 c.proc.wait(max(0.1, t_end - time.monotonic()))
             except subprocess.TimeoutExpired:
@@ -328,11 +329,7 @@ def start_system(
             )
             yield system
             # stop the services while the launcher's session is still open, the router last
-            for c in reversed(group.children[1:]):
-                if c.proc.poll() is None:
-                    c.proc.send_signal(signal.SIGINT)
-            for c in reversed(group.children[1:]):
-                group.stop(c)
+            group.stop_all(children=group.children[1:])
     finally:
         group.stop_all()
         if tmp is not None:

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import logging
 import os
-import signal
 import threading
 from pathlib import Path
 
 from services.session import DEFAULT_ENDPOINT, open_session, zenoh_config
-from services.stage import parent_alive
+from services.stage import install_stop_handlers, parent_alive
 
 log = logging.getLogger(__name__)
 
@@ -28,8 +27,7 @@ def run_router(
     """Serve as the router on `listen` until `stop` is set or the process gets SIGINT/SIGTERM."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, lambda *_: stop.set())
+        install_stop_handlers(stop)
     conf = zenoh_config(mode="router", listen=listen, config_file=config_file)
     with open_session(conf) as session:
         log.info("router %s listening on %s", session.zid(), listen)

@@ -87,6 +87,21 @@ def parse_range(params: dict[str, str]) -> tuple[int | None, int | None, int | N
     return get_int("from"), get_int("to"), get_int("last")
 
 
+def install_stop_handlers(stop: threading.Event) -> None:
+    """SIGINT/SIGTERM set `stop`, once. A second signal arriving while the first handler is inside
+    `Event.set()` (it holds the Event's lock) must not call it again: that deadlocks the process."""
+    fired = [False]
+
+    def handler(signum: int, frame: Any) -> None:
+        if fired[0]:
+            return
+        fired[0] = True
+        stop.set()
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, handler)
+
+
 def parent_alive(pid: int | None) -> bool:
     """False once the supervising process (`hiermap up`) has died, so no orphan outlives it."""
     if pid is None:
@@ -232,8 +247,7 @@ class StageRuntime:
 
     # ---- lifecycle -------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, lambda *_: self.stop.set())
+        install_stop_handlers(self.stop)
 
     def run(self) -> None:
         s = self.settings

@@ -218,3 +218,29 @@ def test_uav_loads_a_georeferenced_png(tmp_path) -> None:
     assert np.array_equal(img.origin_xy_m, [5.0, -2.0])
     with pytest.raises(InputError, match="not a readable"):
         load_image(UavSettings(image=str(tmp_path / "missing.png")))
+
+
+def test_a_second_signal_inside_the_first_handler_does_not_deadlock() -> None:
+    import signal
+    import threading
+
+    from services.stage import install_stop_handlers
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        stop = threading.Event()
+        install_stop_handlers(stop)
+        handler = signal.getsignal(signal.SIGINT)
+        real_set, calls = stop.set, []
+
+        def set_hit_by_a_second_signal() -> None:  # SIGINT again while Event.set() holds its lock
+            calls.append(1)
+            handler(signal.SIGINT, None)
+            real_set()
+
+        stop.set = set_hit_by_a_second_signal  # type: ignore[method-assign]
+        handler(signal.SIGTERM, None)
+        assert stop.is_set() and calls == [1]
+    finally:
+        for s, h in saved.items():
+            signal.signal(s, h)
