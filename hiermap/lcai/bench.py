@@ -37,7 +37,10 @@ def edge_field(n: int, seed: int = 0) -> np.ndarray:
     return (img / img.max()).astype(np.float64)
 
 
-def bench_gvf(sizes: tuple[int, ...] = (128, 256, 512, 1024), explicit_iterations: int = 160) -> list[dict]:
+def bench_gvf(
+    sizes: tuple[int, ...] = (128, 256, 512, 1024), explicit_iterations: int = 160, repeat: int = 3
+) -> list[dict]:
+    """Best of `repeat` runs (wall and CPU separately), the timeit convention on a shared machine."""
     rows = []
     for n in sizes:
         f = edge_field(n)
@@ -48,8 +51,15 @@ def bench_gvf(sizes: tuple[int, ...] = (128, 256, 512, 1024), explicit_iteration
         ):
             if name == "sparse-splu" and n > 1024:
                 continue
-            wall, cpu = _timed(fn)
-            rows.append({"size": f"{n}x{n}", "solver": name, "wall_s": wall, "cpu_s": cpu})
+            runs = [_timed(fn) for _ in range(repeat if n <= 512 else 1)]
+            rows.append(
+                {
+                    "size": f"{n}x{n}",
+                    "solver": name,
+                    "wall_s": min(r[0] for r in runs),
+                    "cpu_s": min(r[1] for r in runs),
+                }
+            )
     return rows
 
 
