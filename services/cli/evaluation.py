@@ -11,43 +11,40 @@ import typer
 
 from hiermap.errors import InputError
 
-RUN_HELP = """Run the method offline over a recording and record every output into a new MCAP.
+RUN_HELP = (
+    "Run the method offline over a recording and record every output into a new MCAP.\n\n"
+    "Reads the frames, runs HierMapper frame by frame and writes OUT with the input frames, labels, "
+    "eigenframes, eigen models (on rebuild), beliefs, loop events (the same typed channels the "
+    "distributed recorder writes), a diag message with the per-frame latency, a Foxglove topological "
+    "graph (/<vehicle>/graph) and the effective config in the metadata.\n\n"
+    "Example:  hiermap run recordings/intel.mcap -o out/intel_run.mcap --set eigenspace.n_components=20"
+)
 
-Reads the frames, runs HierMapper frame by frame and writes OUT with the input frames, labels,
-eigenframes, eigen models (on rebuild), beliefs, loop events (the same typed channels the
-distributed recorder writes), a diag message with the per-frame latency, a Foxglove topological
-graph (/<vehicle>/graph) and the effective config in the metadata.
+EVAL_HELP = (
+    "Score our recorded outputs and every peer method on the same frames (method.md §7).\n\n"
+    "Reads OUT (from `hiermap run`), builds the ground-truth revisits from the reference poses "
+    "(candidates > --exclusion-m of travel back, within --radius metres and 1 rad), runs the peers "
+    "(scan_context, histogram, hist_icp, eigen_nn, seqslam) and prints recall at 100 % precision, "
+    "F1max, PR-AUC and ms/frame per method and radius, at node level (frame level in the JSON).\n\n"
+    "Example:  hiermap eval out/intel_run.mcap --json out/intel.json --plots out/intel_plots "
+    "--radius 3 --radius 5"
+)
 
-Example:  hiermap run recordings/intel.mcap -o out/intel_run.mcap --set eigenspace.n_components=20
-"""
-
-EVAL_HELP = """Score our recorded outputs and every peer method on the same frames (method.md §7).
-
-Reads OUT (from `hiermap run`), builds the ground-truth revisits from the reference poses
-(candidates > --exclusion-m of travel back, within --radius metres and 1 rad), runs the peers
-(scan_context, histogram, hist_icp, eigen_nn, seqslam) and prints recall at 100 % precision,
-F1max, PR-AUC and ms/frame per method and radius, at node level (frame level in the JSON).
-
-Example:  hiermap eval out/intel_run.mcap --json out/intel.json --plots out/intel_plots --radius 3 --radius 5
-"""
-
-ABLATE_HELP = """Ablation of the method on one recording: λ, observation model, alignment, segmentation.
-
-Runs the pipeline in memory once per variant (dotted PipelineConfig overrides, see
-hiermap.eval.ablation.DEFAULT_VARIANTS) and scores ours only. Prints a table (markdown with
---markdown) and writes all scores to --json.
-
-Example:  hiermap ablate recordings/intel.mcap --json out/ablation_intel.json --markdown
-"""
+ABLATE_HELP = (
+    "Ablation of the method on one recording: λ, observation model, alignment, segmentation.\n\n"
+    "Runs the pipeline in memory once per variant (dotted PipelineConfig overrides, see "
+    "hiermap.eval.ablation.DEFAULT_VARIANTS) and scores ours only. Prints a table (markdown with "
+    "--markdown) and writes all scores to --json.\n\n"
+    "Example:  hiermap ablate recordings/intel.mcap --json out/ablation_intel.json --markdown"
+)
 
 
-TABLE_HELP = """Markdown tables (all methods x radii) from several `hiermap eval --json` files.
-
-One row per file (named by the file stem), one column per method; a cell is
-R@100%P / F1max / PR-AUC at node level, frame level in brackets; then a ms/frame table.
-
-Example:  hiermap eval-table out/intel.json out/aces.json > table.md
-"""
+TABLE_HELP = (
+    "Markdown tables (all methods x radii) from several `hiermap eval --json` files.\n\n"
+    "One row per file (named by the file stem), one column per method; a cell is R@100%P / F1max / "
+    "PR-AUC at node level, frame level in brackets; then a ms/frame table.\n\n"
+    "Example:  hiermap eval-table out/intel.json out/aces.json > table.md"
+)
 
 METHOD_ORDER = ("hiermap", "scan_context", "histogram", "hist_icp", "eigen_nn", "seqslam")
 
