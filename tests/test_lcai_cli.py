@@ -71,3 +71,15 @@ def test_bench_lcai_help_and_bad_sizes() -> None:
     assert res.returncode == 0 and "GVF" in res.stdout
     res = _cli("bench", "lcai", "--sizes", "abc")
     assert res.returncode == 2 and "--sizes" in res.stderr
+
+
+def test_eval_lcai_without_image_says_how_to_render_one(tmp_path: Path) -> None:
+    from schemas.recording import RecordingWriter
+
+    w = make_world(SyntheticWorldConfig(blocks=(2, 2), step_m=0.8, seed=2))
+    path = tmp_path / "noimage.mcap"
+    with RecordingWriter(path, foxglove=False) as rec:
+        for f in w.frames[:60]:
+            rec.write_frame(f)
+    res = _cli("eval-lcai", str(path), "--min-submap-m", "12")
+    assert res.returncode == 2 and "--render-m-per-px" in res.stderr

@@ -111,21 +111,21 @@ def test_image_world_pixel_round_trip_and_bilinear() -> None:
 
 
 def test_gvf_explicit_and_sparse_solvers_agree() -> None:
-    f = np.zeros((40, 44))
-    cv2.line(f, (4, 6), (38, 30), 1.0, 1)
-    cv2.circle(f, (30, 10), 5, 1.0, 1)
+    f = np.zeros((28, 30))
+    cv2.line(f, (3, 4), (26, 20), 1.0, 1)
+    cv2.circle(f, (20, 7), 4, 1.0, 1)
     f = cv2.GaussianBlur(f, (0, 0), 1.0)
     f /= f.max()
     amg = gvf_sparse(f, 0.2, "amg", tol=1e-10)
     direct = gvf_sparse(f, 0.2, "splu")
-    expl = gvf_explicit(f, 0.2, iterations=12000, dt=1.0)
+    expl = gvf_explicit(f, 0.2, iterations=6000, dt=1.0)
     scale = np.abs(direct).max()
     assert np.abs(amg - direct).max() < 1e-6 * scale
     assert np.abs(expl - direct).max() < 1e-3 * scale
     few = gvf_explicit(f, 0.2, iterations=20)
     assert np.abs(few - direct).max() > 1e-2 * scale  # the solvers are not trivially equal
-    # the field points towards the edges from afar (capture range): at (row 35, col 5) it points up/right
-    v = direct[35, 5]
+    # the field points towards the edges from afar (capture range): at (row 25, col 3) it points up/right
+    v = direct[25, 3]
     assert v[1] < 0 or v[0] > 0
 
 

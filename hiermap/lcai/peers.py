@@ -28,6 +28,7 @@ class PeerConfig(BaseModel):
     loop_sigma_rad: float = Field(0.05, gt=0)
     register_window_m: float = Field(8.0, gt=0, description="Kümmerle: search window per submap")
     register_window_rad: float = Field(0.25, gt=0)
+    register_points: int = Field(150, ge=10, description="Kümmerle: points per submap used to register")
     register_max_cost: float = Field(0.8, gt=0, description="Kümmerle: accept a registration below this")
     prior_sigma_m: float = Field(0.5, gt=0, description="Kümmerle: prior noise of a registered submap")
     prior_sigma_rad: float = Field(0.03, gt=0)
@@ -126,9 +127,12 @@ def kummerle(
     outside = float(-np.log(cfg.outlier_ratio))
     levels = fine_steps(image, cfg.register_window_m)
     priors = []
+    rng = np.random.default_rng(0)
     for s, cloud in enumerate(clouds):
         if cloud.shape[0] < 10:
             continue
+        if cloud.shape[0] > cfg.register_points:
+            cloud = cloud[rng.choice(cloud.shape[0], cfg.register_points, replace=False)]
         p, c = register_to_cost(
             cloud, base[s], image, cost, outside, cfg.register_window_m, cfg.register_window_rad, levels
         )
