@@ -104,3 +104,22 @@ def test_with_real_segmenter_labels() -> None:
     seg, es = Segmenter(), Eigenspace()
     versions = [es.step(f, seg.step(f))[0].model_version for f in frames]
     assert versions == sorted(versions)
+
+
+def test_node_means_and_exemplars_equal_direct_projection() -> None:
+    frames, labels = make_stream(120, seed=5)
+    cfg = EigenspaceConfig(n_components=10, feature="ranges", clip_range_m=None, exemplar_spacing_m=3.0)
+    es = Eigenspace(cfg)
+    m = None
+    for f, lb in zip(frames, labels, strict=True):
+        m = es.step(f, lb)[1] or m
+    X = np.array([f.ranges_m for f in frames], dtype=np.float64)
+    nodes = np.array([lb.node_id for lb in labels])
+    for row, nid in enumerate(m.node_ids):
+        direct = (X[nodes == nid].mean(0) - m.mean) @ m.basis
+        np.testing.assert_allclose(m.node_means[row], direct, atol=1e-8)
+    assert np.all(np.diff(m.exemplar_nodes) >= 0)
+    # exemplars: the first frame of each node, then one per 3 m of travel (labels travel 1 m a frame)
+    expect = [i for i in range(m.seq) if i % 13 == 0 or (i % 13) % 3 == 0]
+    np.testing.assert_array_equal(m.exemplar_nodes[: len(expect)], nodes[expect])
+    np.testing.assert_allclose(m.exemplar_w[: len(expect)], (X[expect] - m.mean) @ m.basis, atol=1e-3)
