@@ -28,8 +28,9 @@ from hiermap.errors import InputError
 from schemas.keys import message_class_for_key
 from schemas.messages import Frame, GeoImage
 from services.common import VehicleGuard
+from services.journal import parse_range, query_params
 from services.settings import ServiceSettings
-from services.stage import StageLogic, StageRuntime, parse_range, query_params
+from services.stage import StageLogic, StageRuntime
 from services.wire import WrongSchema, decode
 
 log = logging.getLogger(__name__)

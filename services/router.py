@@ -12,8 +12,8 @@ import os
 import threading
 from pathlib import Path
 
+from services.process import install_stop_handlers, parent_alive
 from services.session import DEFAULT_ENDPOINT, open_session, zenoh_config
-from services.stage import install_stop_handlers, parent_alive
 
 log = logging.getLogger(__name__)
 

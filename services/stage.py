@@ -15,13 +15,9 @@ and republished; downstream drops what it already has. Late joiners get the late
 from __future__ import annotations
 
 import logging
-import os
 import queue
-import re
-import signal
 import threading
 import time
-from collections import Counter, deque
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -29,26 +25,29 @@ import zenoh
 
 from hiermap.errors import HiermapError, InputError
 from services import wire
+from services.diag import Diag, diag_message
 from services.join import SeqJoiner
+from services.journal import BLOCK, RELIABLE, Output, parse_range, prev_of, query_params
+from services.process import install_stop_handlers, parent_alive
 from services.session import open_session, zenoh_config
 from services.settings import ServiceSettings
 
+__all__ = [
+    "BLOCK",
+    "RELIABLE",
+    "Input",
+    "Output",
+    "StageLogic",
+    "StageRuntime",
+    "install_stop_handlers",
+    "parent_alive",
+    "parse_range",
+    "query_params",
+]
+
 log = logging.getLogger(__name__)
 
-BLOCK = zenoh.CongestionControl.BLOCK
-RELIABLE = zenoh.Reliability.RELIABLE
 Item = tuple[str, bytes, str, "int | None", float]  # stream, payload, encoding, prev seq, receive time
-
-
-def _prev_of(sample: zenoh.Sample) -> int | None:
-    """The chain link of a sample (its attachment); None when absent or not an integer."""
-    att = sample.attachment
-    if att is None:
-        return None
-    try:
-        return int(att.to_bytes())
-    except ValueError:
-        return None
 
 
 @dataclass(frozen=True)
@@ -59,132 +58,6 @@ class Input:
     message: type
     joined: bool = True
     catch_up: bool = True
-
-
-def query_params(query: zenoh.Query) -> dict[str, str]:
-    """Selector parameters as a dict. Zenoh separates them with ';' (`?key=belief;from=3`); '&' is
-    accepted as well, so the URL-like `?key=belief&from=3` means the same."""
-    out: dict[str, str] = {}
-    for item in re.split(r"[;&]", str(query.parameters)):
-        if item:
-            name, _, value = item.partition("=")
-            out[name.strip()] = value.strip()
-    return out
-
-
-def parse_range(params: dict[str, str]) -> tuple[int | None, int | None, int | None]:
-    """`from`, `to` (inclusive seqs) and `last` (N newest seqs) of a history selector."""
-
-    def get_int(name: str) -> int | None:
-        raw = params.get(name)
-        if raw in (None, ""):
-            return None
-        try:
-            return int(raw)
-        except ValueError:
-            raise InputError(f"query parameter {name}={raw!r} is not an integer seq") from None
-
-    return get_int("from"), get_int("to"), get_int("last")
-
-
-def install_stop_handlers(stop: threading.Event) -> None:
-    """SIGINT/SIGTERM set `stop`, once. A second signal arriving while the first handler is inside
-    `Event.set()` (it holds the Event's lock) must not call it again: that deadlocks the process."""
-    fired = [False]
-
-    def handler(signum: int, frame: Any) -> None:
-        if fired[0]:
-            return
-        fired[0] = True
-        stop.set()
-
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, handler)
-
-
-def parent_alive(pid: int | None) -> bool:
-    """False once the supervising process (`hiermap up`) has died, so no orphan outlives it."""
-    if pid is None:
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-class Output:
-    """A reliable BLOCK publisher that journals what it sends and answers history/latest queries."""
-
-    def __init__(self, session: zenoh.Session, key: str, history_max: int):
-        self.key = key
-        self.history_max = history_max
-        self._journal: dict[int, list[tuple[bytes, str, bytes]]] = {}
-        self._lock = threading.Lock()
-        self._prev = -1
-        self._pub = session.declare_publisher(key, congestion_control=BLOCK, reliability=RELIABLE)
-        self._queryable = session.declare_queryable(key, self._on_query, complete=True)
-        self.published = 0
-
-    def put(self, seq: int, payload: bytes, encoding: str) -> None:
-        """Publish one message of `seq`; its attachment is the previous seq sent on this key (the chain)."""
-        with self._lock:
-            if seq not in self._journal and self._journal and seq < next(reversed(self._journal)):
-                raise InputError(f"{self.key}: seq {seq} published after {next(reversed(self._journal))}")
-            if seq not in self._journal and self._journal:
-                self._prev = next(reversed(self._journal))
-            attachment = str(self._prev).encode()
-            self._journal.setdefault(seq, []).append((payload, encoding, attachment))
-            while len(self._journal) > self.history_max:
-                del self._journal[next(iter(self._journal))]
-        self._pub.put(payload, encoding=encoding, attachment=attachment)
-        self.published += 1
-
-    def select(
-        self, first: int | None, last_seq: int | None, newest: int | None
-    ) -> list[tuple[bytes, str, bytes]]:
-        with self._lock:
-            seqs = [
-                s
-                for s in self._journal
-                if (first is None or s >= first) and (last_seq is None or s <= last_seq)
-            ]
-            if newest is not None:
-                seqs = seqs[-newest:] if newest > 0 else []
-            return [item for s in seqs for item in self._journal[s]]
-
-    def _on_query(self, query: zenoh.Query) -> None:
-        try:
-            first, last_seq, newest = parse_range(query_params(query))
-        except InputError as exc:
-            query.reply_err(str(exc))
-            return
-        if first is None and last_seq is None and newest is None:
-            newest = 1  # a plain get is a latest-value query
-        for payload, encoding, attachment in self.select(first, last_seq, newest):
-            query.reply(self.key, payload, encoding=encoding, attachment=attachment)
-
-
-class Diag:
-    """Counters of one service: processed, published, rejected by reason, latency (ms)."""
-
-    def __init__(self, service: str, vehicle: str):
-        self.service = service
-        self.vehicle = vehicle
-        self.received = 0
-        self.processed = 0
-        self.duplicates = 0
-        self.rejected: Counter[str] = Counter()
-        self.latency_ms: deque[float] = deque(maxlen=2000)
-        self.last_seq = -1
-        self.started = time.time()
-        self.extra: dict[str, Any] = {}
-
-    def reject(self, reason: str, detail: str, stream: str) -> None:
-        self.rejected[reason] += 1
-        log.warning("%s/%s rejected %s input (%s): %s", self.vehicle, self.service, stream, reason, detail)
 
 
 class StageLogic:
@@ -289,7 +162,7 @@ class StageRuntime:
                 stream,
                 sample.payload.to_bytes(),
                 str(sample.encoding),
-                _prev_of(sample),
+                prev_of(sample),
                 time.monotonic(),
             )
             while not stop.is_set():
@@ -313,7 +186,7 @@ class StageRuntime:
         )
         for reply in replies:
             if reply.ok is not None:
-                out.append((reply.ok.payload.to_bytes(), str(reply.ok.encoding), _prev_of(reply.ok)))
+                out.append((reply.ok.payload.to_bytes(), str(reply.ok.encoding), prev_of(reply.ok)))
         return out
 
     def _catch_up(self, first: int = 0, streams: tuple[str, ...] | None = None) -> None:
@@ -433,46 +306,7 @@ class StageRuntime:
                 self.stop.set()
 
     def diag_message(self) -> Any:
-        from schemas.messages import Diagnostics
-
-        d = self.diag
-        counters = {
-            "cpu_ms": int(time.process_time() * 1e3),
-            "received": d.received,
-            "processed": d.processed,
-            "duplicates": self.joiner.duplicates,
-            "skipped": self.joiner.skipped,
-            "last_seq": d.last_seq,
-        }
-        waiting = self.joiner.waiting_for()
-        counters["waiting_seq"] = waiting[0] if waiting else -1
-        counters["pending"] = len(self.joiner.pending)
-        for stream, out in self.outputs.items():
-            counters[f"published_{stream}"] = out.published
-        for k, v in d.extra.items():
-            if isinstance(v, dict):
-                counters.update({f"{k}_{kk}": int(vv) for kk, vv in v.items()})
-            else:
-                counters[k] = int(v)
-        counters = {k: v for k, v in counters.items() if v >= 0}  # -1 = "none yet": omitted
-        lat = sorted(d.latency_ms)
-
-        def pct(q: float) -> float:
-            return float(lat[min(len(lat) - 1, int(q * len(lat)))]) if lat else 0.0
-
-        return Diagnostics(
-            vehicle=d.vehicle,
-            service=d.service,
-            seq=max(d.last_seq, 0),
-            stamp_s=time.time(),
-            counters=counters,
-            rejected=dict(d.rejected),
-            latency_count=len(lat),
-            latency_mean_ms=float(sum(lat) / len(lat)) if lat else 0.0,
-            latency_p50_ms=pct(0.5),
-            latency_p99_ms=pct(0.99),
-            latency_max_ms=float(lat[-1]) if lat else 0.0,
-        )
+        return diag_message(self.diag, self.joiner, self.outputs)
 
     def publish_diag(self) -> None:
         self._last_diag = time.monotonic()

@@ -1,0 +1,109 @@
+"""Journaled outputs: what a stage publishes, it keeps and serves back (catch-up, late joiners).
+
+`Output` is a reliable `CongestionControl.BLOCK` publisher on one key that journals every message
+(`history_max` seqs in memory) and answers queries on the same key: `?from=<seq>;to=<seq>` (range,
+inclusive), `?last=N`, and a plain `get` = the latest value. Each sample carries, as its attachment,
+the previous seq published on that key (`-1` first): the chain `SeqJoiner` uses to detect losses
+and drops. Zenoh separates selector parameters with ';' (`&` is accepted too).
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+
+import zenoh
+
+from hiermap.errors import InputError
+
+BLOCK = zenoh.CongestionControl.BLOCK
+RELIABLE = zenoh.Reliability.RELIABLE
+
+
+def prev_of(sample: zenoh.Sample) -> int | None:
+    """The chain link of a sample (its attachment); None when absent or not an integer."""
+    att = sample.attachment
+    if att is None:
+        return None
+    try:
+        return int(att.to_bytes())
+    except ValueError:
+        return None
+
+
+def query_params(query: zenoh.Query) -> dict[str, str]:
+    """Selector parameters as a dict. Zenoh separates them with ';' (`?key=belief;from=3`); '&' is
+    accepted as well, so the URL-like `?key=belief&from=3` means the same."""
+    out: dict[str, str] = {}
+    for item in re.split(r"[;&]", str(query.parameters)):
+        if item:
+            name, _, value = item.partition("=")
+            out[name.strip()] = value.strip()
+    return out
+
+
+def parse_range(params: dict[str, str]) -> tuple[int | None, int | None, int | None]:
+    """`from`, `to` (inclusive seqs) and `last` (N newest seqs) of a history selector."""
+
+    def get_int(name: str) -> int | None:
+        raw = params.get(name)
+        if raw in (None, ""):
+            return None
+        try:
+            return int(raw)
+        except ValueError:
+            raise InputError(f"query parameter {name}={raw!r} is not an integer seq") from None
+
+    return get_int("from"), get_int("to"), get_int("last")
+
+
+class Output:
+    """A reliable BLOCK publisher that journals what it sends and answers history/latest queries."""
+
+    def __init__(self, session: zenoh.Session, key: str, history_max: int):
+        self.key = key
+        self.history_max = history_max
+        self._journal: dict[int, list[tuple[bytes, str, bytes]]] = {}
+        self._lock = threading.Lock()
+        self._prev = -1
+        self._pub = session.declare_publisher(key, congestion_control=BLOCK, reliability=RELIABLE)
+        self._queryable = session.declare_queryable(key, self._on_query, complete=True)
+        self.published = 0
+
+    def put(self, seq: int, payload: bytes, encoding: str) -> None:
+        """Publish one message of `seq`; its attachment is the previous seq sent on this key (the chain)."""
+        with self._lock:
+            if seq not in self._journal and self._journal and seq < next(reversed(self._journal)):
+                raise InputError(f"{self.key}: seq {seq} published after {next(reversed(self._journal))}")
+            if seq not in self._journal and self._journal:
+                self._prev = next(reversed(self._journal))
+            attachment = str(self._prev).encode()
+            self._journal.setdefault(seq, []).append((payload, encoding, attachment))
+            while len(self._journal) > self.history_max:
+                del self._journal[next(iter(self._journal))]
+        self._pub.put(payload, encoding=encoding, attachment=attachment)
+        self.published += 1
+
+    def select(
+        self, first: int | None, last_seq: int | None, newest: int | None
+    ) -> list[tuple[bytes, str, bytes]]:
+        with self._lock:
+            seqs = [
+                s
+                for s in self._journal
+                if (first is None or s >= first) and (last_seq is None or s <= last_seq)
+            ]
+            if newest is not None:
+                seqs = seqs[-newest:] if newest > 0 else []
+            return [item for s in seqs for item in self._journal[s]]
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        try:
+            first, last_seq, newest = parse_range(query_params(query))
+        except InputError as exc:
+            query.reply_err(str(exc))
+            return
+        if first is None and last_seq is None and newest is None:
+            newest = 1  # a plain get is a latest-value query
+        for payload, encoding, attachment in self.select(first, last_seq, newest):
+            query.reply(self.key, payload, encoding=encoding, attachment=attachment)
