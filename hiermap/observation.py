@@ -19,8 +19,12 @@ LOG_2PI = float(np.log(2.0 * np.pi))
 def submap_loglik(w: np.ndarray, means: np.ndarray, spreads: np.ndarray, kind: str,
                   var_floor: float) -> np.ndarray:
     """(n,) log p(W_t | S^i) for W_t (λ,), submap means (n, λ) and spreads σ^i (n,) (eq 3.21 units)."""
-    lam = w.shape[0]
-    d2 = np.sum((means - w) ** 2, axis=1)
+    return loglik_from_sqdist(np.sum((means - w) ** 2, axis=1), spreads, w.shape[0], kind, var_floor)
+
+
+def loglik_from_sqdist(d2: np.ndarray, spreads: np.ndarray, lam: int, kind: str,
+                       var_floor: float) -> np.ndarray:
+    """The same models from squared distances d2 (n,) = ‖W̄^i − W_t‖² and spreads σ^i (n,)."""
     if kind == "thesis":
         sig = np.maximum(spreads, var_floor * lam)
         return -0.5 * d2 / sig**2

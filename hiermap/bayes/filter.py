@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hiermap.bayes.hypotheses import HypothesisParams, HypothesisTracker
 from hiermap.bayes.motion import banded_node_prediction, submap_shift_prediction
-from hiermap.observation import background_loglik, submap_loglik
+from hiermap.observation import background_loglik, loglik_from_sqdist, submap_loglik
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, EigenFrame, EigenModel, Label, LoopEvent, NodeProb
 
@@ -78,6 +78,7 @@ class TopologicalFilter:
         self._model: EigenModel | None = None
         self._logp = np.zeros(1)  # log posterior [T^0, mapped nodes 0..n-1]
         self._p = np.ones(1)  # the same, normalised probabilities
+        self._ex_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._hyp = HypothesisTracker(HypothesisParams(cfg.open_threshold, cfg.hold_threshold, cfg.confirm_m,
                                                        cfg.reject_m, cfg.consistency_nodes))
 
@@ -109,6 +110,7 @@ class TopologicalFilter:
             self._node_start.append(label.travelled_m)
         if model is not None:
             self._model = model
+            self._ex_cache = None
         p = self._grow(self._p.copy())
         # ---- prediction ----
         n = p.shape[0] - 1
@@ -165,17 +167,29 @@ class TopologicalFilter:
 
     # -- internals -------------------------------------------------------------------------------------
     def _exemplar_loglik(self, w: np.ndarray, m: EigenModel, n: int, rows: np.ndarray) -> np.ndarray:
-        """(n,) per node: the best of its exemplars' likelihoods (its submap's spread); −inf if none."""
-        ex_nodes = m.exemplar_nodes
+        """(n,) per node: the best of its exemplars' likelihoods (its submap's spread); −inf if none.
+
+        All exemplars of a node share its variance, so the best one is the nearest: one float32
+        (k × λ) mat-vec with cached squared norms, a segmented min, one Gaussian per node.
+        """
+        if self._ex_cache is None:
+            E = np.ascontiguousarray(m.exemplar_w, dtype=np.float32)
+            nodes_all = m.exemplar_nodes
+            self._ex_cache = (E, np.einsum("ij,ij->i", E, E), nodes_all)
+        E, e2, ex_nodes = self._ex_cache
         k = int(np.searchsorted(ex_nodes, n))  # exemplars of the first n nodes (sorted node ids)
         out = np.full(n, -np.inf)
         if k == 0:
             return out
+        w32 = w.astype(np.float32)
+        d2 = np.maximum(e2[:k] - 2.0 * (E[:k] @ w32) + float(w32 @ w32), 0.0)
         nodes = ex_nodes[:k]
-        spreads = self.cfg.exemplar_var_scale * m.submap_spreads[rows[nodes]]
-        ll = submap_loglik(w, m.exemplar_w[:k], spreads, self.cfg.observation_model, self.cfg.var_floor)
         starts = np.flatnonzero(np.r_[True, nodes[1:] != nodes[:-1]])
-        out[nodes[starts]] = np.maximum.reduceat(ll, starts)
+        has = nodes[starts]
+        d2min = np.minimum.reduceat(d2, starts).astype(np.float64)
+        spreads = self.cfg.exemplar_var_scale * m.submap_spreads[rows[has]]
+        cfg = self.cfg
+        out[has] = loglik_from_sqdist(d2min, spreads, w.shape[0], cfg.observation_model, cfg.var_floor)
         return out
 
     def _grow(self, p: np.ndarray) -> np.ndarray:
