@@ -1,0 +1,39 @@
+"""Parameters of the cross-vehicle localizer (topological Bayes filter over a foreign map, §3.5).
+
+Defaults follow `hiermap.bayes.BayesConfig` where the meaning is the same; the T^0 likelihood differs:
+there is no "own recent submap" in a foreign map, so T^0 ("not in the other vehicle's map") takes the
+whole foreign map's PCA density (eq 3.5 background) plus `unmapped_offset`. The defaults of
+`obs_weight`, `unmapped_offset` and `exemplar_var_scale` were chosen on the two-route jungle run
+(seed 0, 600 m; docs/fleet.md) and checked on another seed.
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class CrossLocConfig(BaseModel):
+    """Cross-vehicle relocalization; defaults run with no file."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    node_appearance: str = Field("exemplars", pattern="^(none|mean|exemplars)$",
+                                 description="foreign node likelihood: its submap Gaussian, node mean, "
+                                 "or its nearest exemplar frame")
+    exemplar_var_scale: float = Field(1.0, gt=0, description="exemplar kernel variance / submap variance")
+    obs_weight: float = Field(0.03, ge=0, description="tempering of the log-likelihood per frame")
+    evidence_spacing_m: float = Field(1.0, gt=0, description="travel that counts as one full observation")
+    var_floor: float = Field(1e-3, gt=0, description="floor on per-dimension variances")
+    unmapped_offset: float = Field(-90.0, description="added to the T^0 log-likelihood (before weighting)")
+    motion_sigma_m: float = Field(3.0, gt=0, description="σ of the foreign node motion model, metres")
+    band_sigmas: float = Field(3.0, gt=0)
+    p_enter_per_m: float = Field(0.02, ge=0, le=1, description="T^0 → foreign map, per metre")
+    p_leave_per_m: float = Field(0.01, ge=0, le=1, description="foreign map → T^0, per metre")
+    top_k: int = Field(5, ge=1)
+    relocalize_min_mass: float = Field(0.0, ge=0, le=1,
+                                       description="name the best foreign node when its confidence >= this")
+    open_threshold: float = Field(0.5, ge=0, le=1)
+    hold_threshold: float = Field(0.3, ge=0, le=1)
+    confirm_m: float = Field(10.0, ge=0)
+    reject_m: float = Field(8.0, ge=0)
+    consistency_nodes: int = Field(2, ge=0)
+    support_scale_m: float = Field(20.0, ge=0, description="confidence × (1-exp(-support/scale)); 0: off")

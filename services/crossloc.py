@@ -1,0 +1,225 @@
+"""Cross-vehicle relocalization service: vehicle V localizes in PEER's published map (hiermap.fleet).
+
+Inputs: V's `<p>/V/frame` + `<p>/V/label` (joined on seq), and as side inputs PEER's
+`<p>/PEER/label` and `<p>/PEER/eigen/model`. Every input is caught up from its producer's history at
+start (`StageRuntime._catch_up`: side inputs with `catch_up=True` too), so a crossloc started late,
+or restarted, first rebuilds PEER's map state (all labels, every model; the localizer keeps the
+newest) and then V's frames — late-joiner safe. Outputs: cross loop events on V's own `<p>/V/loop`
+with `matched_vehicle=PEER` (the bayes stage of V publishes its own loops there with
+`matched_vehicle=""`), and the cross belief (node ids of PEER) on `<p>/V/cross/PEER/belief`.
+Queryable `<p>/V/cross/PEER/query/node`: V's current place in PEER's map.
+
+PEER's map state and V's frames arrive independently, so which map version a frame sees depends on
+the timing of the two vehicles (the offline `hiermap eval-fleet --timing live` models this by stamps).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import zenoh
+from pydantic import Field, field_validator
+
+from schemas import messages as m
+from services import wire
+from services.common import VehicleGuard, load_pipeline_config
+from services.settings import NAME_HELP, ServiceSettings
+from services.stage import Input, StageLogic, StageRuntime
+
+log = logging.getLogger(__name__)
+
+
+class CrossLocSettings(ServiceSettings):
+    """crossloc settings: the peer whose map is used and the localizer's config file."""
+
+    peer: str = Field("ugv1", description="Vehicle whose published map this vehicle relocalizes in.")
+    crossloc_config: str | None = Field(None, description="CrossLocConfig file (YAML/JSON).")
+
+    @field_validator("peer")
+    @classmethod
+    def _peer_chunk(cls, value: str) -> str:
+        if not value or not all(c.isalnum() or c in "_-" for c in value):
+            raise ValueError(f"{value!r} is not a key chunk ({NAME_HELP})")
+        return value
+
+
+def load_crossloc_config(path: str | None) -> Any:
+    from hiermap.errors import ConfigError
+    from hiermap.fleet import CrossLocConfig
+
+    if not path:
+        return CrossLocConfig()
+    try:
+        with open(path) as fh:
+            text = fh.read()
+        if path.endswith((".yaml", ".yml")):
+            import yaml
+
+            return CrossLocConfig.model_validate(yaml.safe_load(text) or {})
+        return CrossLocConfig.model_validate_json(text)
+    except OSError as exc:
+        raise ConfigError(f"crossloc config {path!r}: {exc.strerror} (pass --crossloc-config FILE)") from None
+    except Exception as exc:
+        raise ConfigError(f"crossloc config {path!r} is invalid: {exc}") from None
+
+
+def cross_key(keys: Any, peer: str, suffix: str) -> str:
+    """`<p>/<v>/cross/<peer>/<suffix>` (belief, query/node)."""
+    return f"{keys.base}/cross/{peer}/{suffix}"
+
+
+class CrossLocStage(StageLogic):
+    name = "crossloc"
+
+    def __init__(self, settings: CrossLocSettings, keys: Any):
+        from hiermap.errors import ConfigError
+        from hiermap.fleet import CrossVehicleLocalizer
+        from schemas.keys import Keys
+
+        if settings.peer == settings.vehicle:
+            raise ConfigError(f"setting peer={settings.peer!r} equals vehicle; the peer is ANOTHER vehicle "
+                              "(CLI --peer or env HIERMAP_PEER)")
+        self.keys = keys
+        self.vehicle = settings.vehicle
+        self.peer = settings.peer
+        self.peer_keys = Keys(settings.prefix, settings.peer)
+        pc = load_pipeline_config(settings.pipeline_config)
+        self.localizer = CrossVehicleLocalizer(load_crossloc_config(settings.crossloc_config),
+                                               pc.eigenspace, pc.alignment)
+        self.guard = VehicleGuard(settings.vehicle)
+        self.peer_guard = VehicleGuard(settings.peer)
+        self.latest: Any = None
+        self.n_loops: dict[str, int] = {"opened": 0, "confirmed": 0, "rejected": 0}
+        self.peer_counts = {"peer_labels": 0, "peer_models": 0, "relocalized": 0}
+
+    def inputs(self) -> dict[str, Input]:
+        return {
+            "frame": Input(self.keys.frame, m.Frame),
+            "label": Input(self.keys.label, m.Label),
+            "peer_label": Input(self.peer_keys.label, m.Label, joined=False),
+            "peer_model": Input(self.peer_keys.eigen_model, m.EigenModel, joined=False),
+        }
+
+    def outputs(self) -> dict[str, str]:
+        return {"loop": self.keys.loop, "belief": cross_key(self.keys, self.peer, "belief")}
+
+    def validate(self, stream: str, msg: Any) -> None:
+        (self.peer_guard if stream.startswith("peer_") else self.guard).check(stream, msg)
+
+    def on_side(self, stream: str, msg: Any) -> list[tuple[str, Any]]:
+        if stream == "peer_label":
+            self.localizer.add_foreign_label(self.peer, msg.to_core())
+            self.peer_counts["peer_labels"] += 1
+        else:
+            self.localizer.update_foreign_map(self.peer, msg.to_core())
+            self.peer_counts["peer_models"] += 1
+        return []
+
+    def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
+        belief, events = self.localizer.step(parts["frame"].to_core(), parts["label"].to_core())
+        out: list[tuple[str, Any]] = [("loop", m.LoopEvent.from_core(e, vehicle=self.vehicle))
+                                      for e in events]
+        for e in events:
+            self.n_loops[e.kind] += 1
+        msg = m.Belief.from_core(belief, vehicle=self.vehicle)
+        self.peer_counts["relocalized"] += int(belief.relocalized)
+        self.latest = msg
+        out.append(("belief", msg))
+        return out
+
+    def setup(self, runtime: StageRuntime) -> None:
+        assert runtime.session is not None
+        self._q = runtime.session.declare_queryable(cross_key(self.keys, self.peer, "query/node"),
+                                                    self._on_node_query, complete=True)
+        runtime.diag.extra["cross_loops"] = self.n_loops
+
+    def idle(self, runtime: StageRuntime) -> None:
+        runtime.diag.extra.update(self.peer_counts)
+        fm = self.localizer.foreign
+        runtime.diag.extra["peer_nodes"] = 0 if fm is None else fm.n_nodes
+
+    def _on_node_query(self, query: zenoh.Query) -> None:
+        b = self.latest
+        if b is None:
+            query.reply_err(f"{self.vehicle}: no frame localized in {self.peer}'s map yet")
+            return
+        reply = m.NodeQueryReply(vehicle=self.vehicle, seq=b.seq, stamp_s=time.time(), node_id=b.node_id,
+                                 submap_id=b.submap_id, prob=b.prob, relocalized=b.relocalized)
+        payload, encoding = wire.encode(reply)
+        query.reply(cross_key(self.keys, self.peer, "query/node"), payload, encoding=encoding)
+
+
+def main(**overrides: Any) -> None:
+    """Body of `hiermap crossloc` (same steps as `services.catalog.run_service`)."""
+    import faulthandler
+    import os
+    import signal
+
+    from hiermap.errors import InputError
+    from schemas.errors import MessageError
+    from schemas.keys import Keys
+    from services.settings import load_settings
+    from services.stage import StageRuntime
+
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    settings = load_settings(CrossLocSettings, **overrides)
+    try:
+        keys = Keys(settings.prefix, settings.vehicle)
+    except MessageError as exc:
+        raise InputError(str(exc)) from None
+    if settings.nice:
+        os.nice(settings.nice)
+    runtime = StageRuntime(CrossLocStage(settings, keys), settings, keys)
+    runtime.install_signal_handlers()
+    runtime.run()
+
+
+def fleet_map(prefix: str, connect: str, timeout_s: float = 5.0) -> dict[str, Any]:
+    """Ask every vehicle's query/node, query/map and cross/*/query/node; merge (see hiermap.fleet.merged)."""
+    from hiermap.fleet.merged import merge_configurations
+    from schemas.keys import split_key
+    from services.session import open_session, zenoh_config
+
+    vehicles: dict[str, dict[str, Any]] = {}
+    configs = []
+    cross_loops = []
+    with open_session(zenoh_config(connect=connect)) as s:
+        def ask(sel: str, cls: Any) -> list[tuple[str, Any]]:
+            out = []
+            for reply in s.get(sel, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE):
+                if reply.ok is None:
+                    continue
+                try:
+                    out.append((str(reply.ok.key_expr),
+                                wire.decode(reply.ok.payload.to_bytes(), str(reply.ok.encoding), cls)))
+                except Exception as exc:  # a bad reply must not hide the others
+                    log.warning("fleet-map: undecodable reply on %s: %s", reply.ok.key_expr, exc)
+            return out
+
+        for key, msg in ask(f"{prefix}/*/query/node", m.NodeQueryReply):
+            vehicles.setdefault(split_key(key, prefix)[0], {})["node"] = _node(msg)
+        for key, msg in ask(f"{prefix}/*/cross/*/query/node", m.NodeQueryReply):
+            parts = key.split("/")
+            vehicles.setdefault(parts[-4], {}).setdefault("cross", {})[parts[-3]] = _node(msg)
+        for _key, msg in ask(f"{prefix}/*/query/map", m.SubmapConfiguration):
+            configs.append(msg.to_core())
+            vehicles.setdefault(msg.vehicle, {})
+        for _key, msg in ask(f"{prefix}/*/loop?from=0", m.LoopEvent):
+            if getattr(msg, "matched_vehicle", ""):
+                cross_loops.append({"vehicle": msg.vehicle, "seq": msg.seq, "kind": msg.kind,
+                                    "query_node": msg.query_node, "matched_vehicle": msg.matched_vehicle,
+                                    "matched_node": msg.matched_node, "matched_submap": msg.matched_submap,
+                                    "confidence": msg.confidence})
+    merged = merge_configurations(configs)
+    for v, info in vehicles.items():
+        info.update(merged["vehicles"].get(v, {}))
+    merged["vehicles"] = vehicles
+    merged["cross_loops"] = [c for c in cross_loops if c["kind"] == "confirmed"]
+    return merged
+
+
+def _node(msg: Any) -> dict[str, Any]:
+    return {"seq": msg.seq, "node_id": msg.node_id, "submap_id": msg.submap_id, "prob": msg.prob,
+            "relocalized": msg.relocalized}
