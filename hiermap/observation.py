@@ -5,7 +5,8 @@
 * "gaussian" (default): a normalised isotropic Gaussian in λ dimensions with per-submap variance
   v_i = σ^i/λ: log p = −(λ/2) log(2π v_i) − ‖W̄^i − W_t‖² / (2 v_i).
 
-The unmapped state T^0 gets a background log-likelihood: for "gaussian" the density of W_t under the
+Nodes with exemplar frames (node-appearance extension, docs/method-impl.md) use the same kernel
+around their nearest exemplar (`nearest_exemplar_loglik`). The unmapped state T^0 gets a background log-likelihood: for "gaussian" the density of W_t under the
 whole map's distribution N(0, diag(eigenvalues)) (the PCA model itself), for "thesis" a constant.
 """
 
@@ -39,3 +40,25 @@ def background_loglik(w: np.ndarray, eigenvalues: np.ndarray | None, kind: str, 
         return float(thesis_constant)
     e = np.maximum(eigenvalues, var_floor)
     return float(-0.5 * np.sum(LOG_2PI + np.log(e) + w**2 / e))
+
+
+def nearest_exemplar_loglik(w: np.ndarray, E: np.ndarray, e2: np.ndarray, ex_nodes: np.ndarray, n: int,
+                            node_spreads: np.ndarray, kind: str, var_floor: float) -> np.ndarray:
+    """(n,) log-likelihood of nodes 0..n-1 from their nearest exemplar (−inf for a node without one).
+
+    E: (k, λ) float32 exemplar eigenframes with sorted node ids `ex_nodes` (k,) and squared norms
+    e2 (k,); node_spreads: (n,) σ of each node's kernel. All exemplars of a node share its variance,
+    so the best exemplar is the nearest: one float32 mat-vec and a segmented minimum.
+    """
+    k = int(np.searchsorted(ex_nodes, n))  # exemplars of the first n nodes
+    out = np.full(n, -np.inf)
+    if k == 0:
+        return out
+    w32 = w.astype(np.float32)
+    d2 = np.maximum(e2[:k] - 2.0 * (E[:k] @ w32) + float(w32 @ w32), 0.0)
+    nodes = ex_nodes[:k]
+    starts = np.flatnonzero(np.r_[True, nodes[1:] != nodes[:-1]])
+    has = nodes[starts]
+    d2min = np.minimum.reduceat(d2, starts).astype(np.float64)
+    out[has] = loglik_from_sqdist(d2min, node_spreads[has], w.shape[0], kind, var_floor)
+    return out

@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hiermap.bayes.hypotheses import HypothesisParams, HypothesisTracker
 from hiermap.bayes.motion import banded_node_prediction, submap_shift_prediction
-from hiermap.observation import background_loglik, loglik_from_sqdist, submap_loglik
+from hiermap.observation import background_loglik, nearest_exemplar_loglik, submap_loglik
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, EigenFrame, EigenModel, Label, LoopEvent, NodeProb
 
@@ -167,30 +167,14 @@ class TopologicalFilter:
 
     # -- internals -------------------------------------------------------------------------------------
     def _exemplar_loglik(self, w: np.ndarray, m: EigenModel, n: int, rows: np.ndarray) -> np.ndarray:
-        """(n,) per node: the best of its exemplars' likelihoods (its submap's spread); −inf if none.
-
-        All exemplars of a node share its variance, so the best one is the nearest: one float32
-        (k × λ) mat-vec with cached squared norms, a segmented min, one Gaussian per node.
-        """
+        """(n,) per node: the likelihood of its nearest exemplar (its submap's spread); −inf if none."""
         if self._ex_cache is None:
             E = np.ascontiguousarray(m.exemplar_w, dtype=np.float32)
-            nodes_all = m.exemplar_nodes
-            self._ex_cache = (E, np.einsum("ij,ij->i", E, E), nodes_all)
+            self._ex_cache = (E, np.einsum("ij,ij->i", E, E), m.exemplar_nodes)
         E, e2, ex_nodes = self._ex_cache
-        k = int(np.searchsorted(ex_nodes, n))  # exemplars of the first n nodes (sorted node ids)
-        out = np.full(n, -np.inf)
-        if k == 0:
-            return out
-        w32 = w.astype(np.float32)
-        d2 = np.maximum(e2[:k] - 2.0 * (E[:k] @ w32) + float(w32 @ w32), 0.0)
-        nodes = ex_nodes[:k]
-        starts = np.flatnonzero(np.r_[True, nodes[1:] != nodes[:-1]])
-        has = nodes[starts]
-        d2min = np.minimum.reduceat(d2, starts).astype(np.float64)
-        spreads = self.cfg.exemplar_var_scale * m.submap_spreads[rows[has]]
         cfg = self.cfg
-        out[has] = loglik_from_sqdist(d2min, spreads, w.shape[0], cfg.observation_model, cfg.var_floor)
-        return out
+        return nearest_exemplar_loglik(w, E, e2, ex_nodes, n, cfg.exemplar_var_scale * m.submap_spreads[rows],
+                                       cfg.observation_model, cfg.var_floor)
 
     def _grow(self, p: np.ndarray) -> np.ndarray:
         """Admit the next nodes once their submap is modelled and they lie `exclusion_m` behind (O(1))."""
