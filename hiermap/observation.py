@@ -6,8 +6,9 @@
   v_i = σ^i/λ: log p = −(λ/2) log(2π v_i) − ‖W̄^i − W_t‖² / (2 v_i).
 
 Nodes with exemplar frames (node-appearance extension, docs/method-impl.md) use the same kernel
-around their nearest exemplar (`nearest_exemplar_loglik`). The unmapped state T^0 gets a background log-likelihood: for "gaussian" the density of W_t under the
-whole map's distribution N(0, diag(eigenvalues)) (the PCA model itself), for "thesis" a constant.
+around their nearest exemplar (`nearest_exemplar_loglik`). The unmapped state T^0 may use a
+background log-likelihood: for "gaussian" the density of W_t under the whole map's distribution
+N(0, diag(eigenvalues)) (the PCA model itself), for "thesis" a constant.
 """
 
 from __future__ import annotations
