@@ -109,15 +109,18 @@ def bench_ga_growth(seed: int = 0) -> list[dict]:
         cfg = LcaiConfig(
             population=pop, generations=gens, n_points=pts, converge_generations=10_000, stages="ga"
         )
+        t = time.process_time()
         res = optimize(conf, clouds, w.image, cfg)
+        cpu = time.process_time() - t
         ops = pop * gens * pts * conf.poses.shape[0]
         rows.append(
             {
                 "population": pop,
                 "generations": gens,
                 "points": pts,
-                "ga_s": res.seconds["ga"],
-                "us_per_point_eval": 1e6 * res.seconds["ga"] / ops,
+                "ga_wall_s": res.seconds["ga"],
+                "cpu_s": cpu,
+                "ns_per_point_cpu": 1e9 * cpu / ops,
             }
         )
     return rows
