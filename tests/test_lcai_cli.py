@@ -83,3 +83,50 @@ def test_eval_lcai_without_image_says_how_to_render_one(tmp_path: Path) -> None:
             rec.write_frame(f)
     res = _cli("eval-lcai", str(path), "--min-submap-m", "12")
     assert res.returncode == 2 and "--render-m-per-px" in res.stderr
+
+
+def test_eval_lcai_takes_loops_from_confirmed_loop_events(tmp_path: Path) -> None:
+    from hiermap.segmentation import SegmentationConfig, Segmenter
+    from hiermap.types import LoopEvent
+    from schemas.messages import LoopEvent as LoopEventMsg
+    from schemas.recording import RecordingWriter
+
+    w = make_world(SyntheticWorldConfig(blocks=(2, 2), step_m=0.8, seed=2))
+    frames = w.frames[:330]
+    seg = Segmenter(SegmentationConfig(min_submap_m=12.0))
+    labels = [seg.step(f) for f in frames]
+    last = labels[-1]
+    ev = LoopEvent(
+        seq=last.seq,
+        kind="confirmed",
+        query_node=last.node_id,
+        matched_node=0,
+        matched_submap=0,
+        confidence=0.9,
+    )
+    path = tmp_path / "events.mcap"
+    with RecordingWriter(path, foxglove=False) as rec:
+        for f in frames:
+            rec.write_frame(f)
+        rec.write_image(w.image)
+        rec.write_message("hiermap/ugv1/loop", LoopEventMsg.from_core(ev, vehicle="ugv1"), frames[-1].stamp_s)
+    out = tmp_path / "e.json"
+    res = _cli(
+        "eval-lcai",
+        str(path),
+        "--loops",
+        "events",
+        "--json",
+        str(out),
+        "--min-submap-m",
+        "12",
+        "--population",
+        "30",
+        "--generations",
+        "10",
+    )
+    assert res.returncode == 0, res.stderr
+    data = json.loads(out.read_text())
+    assert data["loop_source"] == "events"
+    assert data["loops_requested"] == [[0, last.submap_id]]
+    assert data["n_loops"] <= 1  # kept only if the two clouds overlap

@@ -188,6 +188,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             {
                 "recording": str(recording),
                 "loop_source": source,
+                "loops_requested": pairs.tolist(),
                 "n_frames": len(frames),
                 "min_submap_m": min_submap_m,
             }
