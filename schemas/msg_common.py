@@ -13,6 +13,7 @@ from schemas.fields import Name
 MAX_BEAMS = 8192
 MAX_TOPK = 64
 MAX_SUBMAPS = 100_000
+MAX_EXEMPLARS = 1_000_000  # stored exemplar frames in an EigenModel (one per ~2 m of travel)
 MAX_EIGEN_DIM = 256
 MAX_CLOUD_POINTS = 2_000_000
 MAX_IMAGE_BYTES = 32 * 2**20

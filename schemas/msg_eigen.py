@@ -13,6 +13,7 @@ from schemas.fields import Arr
 from schemas.msg_common import (
     MAX_BEAMS,
     MAX_EIGEN_DIM,
+    MAX_EXEMPLARS,
     MAX_SUBMAPS,
     Seq,
     VehicleName,
@@ -47,11 +48,12 @@ class EigenModel(WireMessage):
     the completed submaps: ids (n,), means (n, lam), spreads (n,) >= 0, counts (n,) >= 0; eigenvalues
     (lam,) >= 0 (variances along U's columns, for the T^0 background model) or None; the node
     appearance of the completed submaps' nodes: node_ids (m,), node_means (m, lam), node_counts (m,),
+    or None; stored exemplar frames: exemplar_nodes (k,) and their eigenframes exemplar_w (k, lam),
     or None."""
 
     SCHEMA = "hiermap.EigenModel"
     VERSION = 1
-    DIM_CAPS = {"d": MAX_BEAMS, "lam": MAX_EIGEN_DIM, "n": MAX_SUBMAPS, "m": MAX_SUBMAPS}
+    DIM_CAPS = {"d": MAX_BEAMS, "lam": MAX_EIGEN_DIM, "n": MAX_SUBMAPS, "m": MAX_SUBMAPS, "k": MAX_EXEMPLARS}
 
     vehicle: VehicleName
     seq: Seq
@@ -66,6 +68,8 @@ class EigenModel(WireMessage):
     node_ids: Annotated[np.ndarray | None, Arr("int64", ("m",), ge=0, optional=True)] = None
     node_means: Annotated[np.ndarray | None, Arr("float64", ("m", "lam"), optional=True)] = None
     node_counts: Annotated[np.ndarray | None, Arr("int64", ("m",), ge=0, optional=True)] = None
+    exemplar_nodes: Annotated[np.ndarray | None, Arr("int64", ("k",), ge=0, optional=True)] = None
+    exemplar_w: Annotated[np.ndarray | None, Arr("float64", ("k", "lam"), optional=True)] = None
 
     @classmethod
     def from_core(cls, m: core.EigenModel, *, vehicle: str = "ugv1") -> EigenModel:
@@ -83,6 +87,8 @@ class EigenModel(WireMessage):
             node_ids=None if m.node_ids is None else _i64(m.node_ids),
             node_means=None if m.node_means is None else _f64(m.node_means),
             node_counts=None if m.node_counts is None else _i64(m.node_counts),
+            exemplar_nodes=None if m.exemplar_nodes is None else _i64(m.exemplar_nodes),
+            exemplar_w=None if m.exemplar_w is None else _f64(m.exemplar_w),
         )
 
     def to_core(self) -> core.EigenModel:
@@ -100,4 +106,6 @@ class EigenModel(WireMessage):
             node_ids=self.node_ids,
             node_means=self.node_means,
             node_counts=self.node_counts,
+            exemplar_nodes=self.exemplar_nodes,
+            exemplar_w=self.exemplar_w,
         )

@@ -65,6 +65,8 @@ def core_examples() -> dict[str, Any]:
             node_ids=np.arange(2 * n, dtype=np.int64),
             node_means=RNG.normal(size=(2 * n, lam)),
             node_counts=RNG.integers(1, 20, 2 * n),
+            exemplar_nodes=np.repeat(np.arange(2 * n, dtype=np.int64), 3),
+            exemplar_w=RNG.normal(size=(6 * n, lam)),
         ),
         "Belief": core.Belief(
             seq=5,
