@@ -8,14 +8,22 @@ errors into a one-line message and exit code 2.
 
 from __future__ import annotations
 
-import importlib
-import logging
-import sys
+import os
 
-import typer
+# One BLAS thread per process, set before numpy loads: the services run one process per stage on
+# shared cores, multi-threaded OpenBLAS there made runs ~20x slower, and a different thread count
+# may round differently, so `hiermap run` and the services must use the same setting.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from hiermap import __version__
-from hiermap.errors import HiermapError
+import importlib  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+
+import typer  # noqa: E402
+
+from hiermap import __version__  # noqa: E402
+from hiermap.errors import HiermapError  # noqa: E402
 
 app = typer.Typer(
     name="hiermap",
