@@ -1,0 +1,252 @@
+"""Cross-vehicle relocalization (hiermap.fleet) on a short two-route simulated world, and its CLI.
+
+The world is the simulator's jungle (two vehicles, UGV 2 drives through part of UGV 1's area); every
+figure asserted here is a property (better than the single-scan peer, events name ugv1 and are
+right), not a golden number. Bad inputs must raise InputError naming the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hiermap.errors import InputError
+from hiermap.fleet import CrossLocConfig, CrossVehicleLocalizer, ForeignMap
+from hiermap.fleet.evaluation import cross_near, evaluate_fleet, node_correct, run_cross
+from hiermap.fleet.merged import merge_configurations
+from hiermap.types import SubmapConfiguration
+
+TINY = {"length_m": 150, "world_size_m": 200, "junction_spacing_m": 60, "motion": {"rate_hz": 4}}
+
+
+COMPUTE = """
+import pickle, sys
+from hiermap.pipeline import run_batch
+from schemas.recording import read_frames
+a, b = (list(read_frames(sys.argv[1], vehicle=v)) for v in ("ugv1", "ugv2"))
+with open(sys.argv[2], "wb") as fh:
+    pickle.dump((a, b, run_batch(a), run_batch(b)), fh)
+"""
+CLI = """
+import sys
+import typer
+from hiermap.errors import HiermapError
+from services.cli import collab, sim
+app, bench = typer.Typer(), typer.Typer()
+sim.register(app, bench)
+collab.register(app, bench)
+try:
+    app(standalone_mode=False)
+except HiermapError as exc:  # as services.cli.main: one line, exit 2
+    print(f"error: {exc}", file=sys.stderr)
+    sys.exit(2)
+"""
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    from services.launcher import child_env
+
+    return subprocess.run([sys.executable, "-c", CLI, *args], capture_output=True, text=True,
+                          env=child_env(), timeout=300)
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    """The short two-route world written by `hiermap sim --vehicles 2` (one MCAP, both vehicles)."""
+    d = tmp_path_factory.mktemp("fleet")
+    (d / "tiny.json").write_text(json.dumps(TINY))
+    r = cli("sim", "-o", str(d / "fleet.mcap"), "--vehicles", "2", "--config", str(d / "tiny.json"),
+            "--no-foxglove")
+    assert r.returncode == 0, r.stderr
+    return d / "fleet.mcap"
+
+
+@pytest.fixture(scope="module")
+def fleet(recording):
+    """Both vehicles' frames and pipeline outputs, computed in a child with one BLAS thread (the
+    services' setting, `child_env`): multi-threaded BLAS on shared cores makes each rebuild 30x slower."""
+    from services.launcher import child_env
+
+    out = recording.with_suffix(".pkl")
+    subprocess.run([sys.executable, "-c", COMPUTE, str(recording), str(out)], check=True, env=child_env(),
+                   timeout=300)
+    with open(out, "rb") as fh:
+        return pickle.load(fh)
+
+
+def test_ugv2_relocalizes_in_ugv1s_map_better_than_the_single_scan_peer(fleet) -> None:
+    fa, fb, oa, ob = fleet
+    res = evaluate_fleet(fa, fb, "ugv1", map_out=oa, query_out=ob)
+    for r in ("3", "5"):
+        block = res["radii"][r]
+        assert block["n_revisits"] > 50  # the routes share a road
+        assert block["ours"]["f1_max"] > block["eigen_nn_node"]["f1_max"]
+        assert block["ours"]["pr_auc"] > block["eigen_nn_node"]["pr_auc"]
+        assert block["confirmed_correct"] >= 1  # at least one confirmed cross loop is the right place
+    assert res["events"]["confirmed"] >= 1
+    json.dumps(res)  # JSON-ready
+
+
+def test_events_name_ugv1_nodes_and_beliefs_are_normalised_and_deterministic(fleet) -> None:
+    fa, fb, oa, ob = fleet
+    run1 = run_cross(oa, fa, ob, fb, "ugv1")
+    run2 = run_cross(oa, fa, ob, fb, "ugv1")
+    assert run1.beliefs == run2.beliefs and run1.events == run2.events
+    n_nodes = oa[-1].label.node_id + 1
+    assert run1.events and all(e.matched_vehicle == "ugv1" for e in run1.events)
+    assert all(0 <= e.matched_node < n_nodes for e in run1.events)
+    for b in run1.beliefs:
+        mass = b.p_unmapped + sum(p.prob for p in b.topk)
+        assert mass <= 1 + 1e-9 and 0 <= b.p_unmapped <= 1
+    # before UGV 1 published anything the query is in T^0 with certainty
+    early = run_cross(oa[:1], fa[:1], ob[:20], fb[:20], "ugv1")
+    assert all(b.p_unmapped == 1.0 and not b.relocalized for b in early.beliefs)
+
+
+def test_live_timing_sees_only_the_map_published_so_far(fleet) -> None:
+    fa, fb, oa, ob = fleet
+    run = run_cross(oa, fa, ob, fb, "ugv1", timing="live")
+    stamps_a = np.array([f.stamp_s for f in fa])
+    for f, n in zip(fb, run.n_map_frames, strict=True):
+        assert n == np.searchsorted(stamps_a, f.stamp_s, "right")
+    near = cross_near(np.array([f.gt_pose for f in fb]), np.array([f.gt_pose for f in fa]), 3.0, 1.0,
+                      run.n_map_frames)
+    cols = np.arange(len(fa))[None, :]
+    assert not (near & (cols >= run.n_map_frames[:, None])).any()  # nothing not yet recorded is a candidate
+    assert all(b.node_id < 0 or b.node_id <= oa[n - 1].label.node_id
+               for b, n in zip(run.beliefs, run.n_map_frames, strict=True) if n > 0)
+
+
+def test_node_correct_counts_a_node_right_only_when_it_holds_a_near_frame() -> None:
+    near = np.array([[False, True, False], [False, False, False]])
+    nodes = np.array([0, 0, 1])
+    assert node_correct(near, np.array([0, 0]), nodes).tolist() == [True, False]
+    assert node_correct(near, np.array([1, -1]), nodes).tolist() == [False, False]
+
+
+def test_bad_inputs_raise_input_errors_naming_the_problem(fleet) -> None:
+    fa, fb, oa, ob = fleet
+    fm = ForeignMap("ugv1")
+    fm.add_label(oa[0].label)
+    assert not fm.add_label(oa[0].label)  # duplicate: ignored
+    jump = dataclasses.replace(oa[1].label, node_id=5)
+    with pytest.raises(InputError, match="node_id=5"):
+        fm.add_label(jump)
+    loc = CrossVehicleLocalizer()
+    loc.update_foreign_map("ugv1", next(o.model for o in oa if o.model is not None), [o.label for o in oa])
+    with pytest.raises(InputError, match="ugv2"):
+        loc.update_foreign_map("ugv2")
+    short = dataclasses.replace(fb[0], ranges_m=fb[0].ranges_m[:100])
+    with pytest.raises(InputError, match="d=361"):
+        loc.step(short, ob[0].label)
+    loc.step(fb[0], ob[0].label)
+    with pytest.raises(InputError, match="seq"):
+        loc.step(fb[0], ob[0].label)
+    with pytest.raises(InputError, match="timing"):
+        run_cross(oa, fa, ob, fb, "ugv1", timing="soon")
+    with pytest.raises(ValueError):
+        CrossLocConfig(node_appearance="best")
+
+
+def test_merged_map_is_the_union_of_the_vehicles_configurations() -> None:
+    def conf(v: str, n: int, version: int, method: str = "odometry") -> SubmapConfiguration:
+        return SubmapConfiguration(version=version, submap_ids=np.arange(n), poses=np.zeros((n, 3)),
+                                   rel=np.zeros((max(n - 1, 0), 3)), rel_cov=np.zeros((max(n - 1, 0), 3, 3)),
+                                   method=method, vehicle=v)
+
+    merged = merge_configurations([conf("ugv1", 3, 1), conf("ugv1", 4, 2), conf("ugv2", 2, 1, "lcai")])
+    assert merged["n_submaps"] == 6 and merged["vehicles"]["ugv1"]["version"] == 2
+    assert merged["vehicles"]["ugv2"]["frame"] == "image" and not merged["common_frame"]
+    with pytest.raises(InputError, match="vehicle"):
+        merge_configurations([conf("", 1, 1)])
+
+
+def test_eval_fleet_cli_on_a_simulated_recording(recording, tmp_path) -> None:
+    out = tmp_path / "f.json"
+    r = cli("eval-fleet", str(recording), "--json", str(out), "--plots", str(tmp_path / "p"))
+    assert r.returncode == 0, r.stderr
+    assert "ours" in r.stdout and "eigen_nn_node" in r.stdout
+    res = json.loads(out.read_text())
+    assert res["query_vehicle"] == "ugv2" and set(res["radii"]) == {"3", "5"}
+    assert res["radii"]["3"]["ours"]["n_revisits"] == res["radii"]["3"]["n_revisits"] > 0
+    assert (tmp_path / "p" / "fleet_pr.png").stat().st_size > 1000
+    r = cli("eval-fleet", str(recording), "--timing", "soon")
+    assert r.returncode == 2 and "--timing='soon'" in r.stderr and "Traceback" not in r.stderr
+    r = cli("eval-fleet", str(recording), "--map-vehicle", "ugv7")
+    assert r.returncode == 2 and "'ugv7'" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.zenoh
+def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tmp_path) -> None:
+    """UGV 1's stages map its run; crossloc of UGV 2 joins late (catches UGV 1's map up from the
+    producers' history), then UGV 2 drives: its cross beliefs and cross loop events (on ugv2/loop,
+    naming ugv1) equal the offline localizer's against UGV 1's final map."""
+    import os
+    import threading
+    import time
+
+    from schemas import messages as m
+    from services import wire
+    from services.launcher import Child, child_env, start_system
+
+    fa, fb, oa, ob = fleet
+    ref = run_cross(oa, fa, ob, fb, "ugv1")
+    got: dict[str, list] = {"loop": [], "belief": []}
+    cond = threading.Condition()
+
+    def collect(stream: str, cls: type):
+        def on_sample(sample) -> None:  # noqa: ANN001
+            msg = wire.decode(sample.payload.to_bytes(), str(sample.encoding), cls)
+            with cond:
+                got[stream].append(msg)
+                cond.notify_all()
+        return on_sample
+
+    def wait(pred, deadline_s: float, what: str, check) -> None:  # noqa: ANN001
+        t_end = time.monotonic() + deadline_s
+        with cond:
+            while not pred():
+                check()
+                assert time.monotonic() < t_end, f"timed out waiting for {what}"
+                cond.wait(0.2)
+
+    with start_system(["ugv1", "ugv2"], services=("segmentation", "eigenspace", "bayes"),
+                      log_dir=tmp_path / "logs") as system:
+        obs, check = system.observer, system.group.check
+        sub = system.session.declare_subscriber
+        subs = [sub("hiermap/ugv2/loop", collect("loop", m.LoopEvent)),
+                sub("hiermap/ugv2/cross/ugv1/belief", collect("belief", m.Belief))]
+        system.start_service("ingest", "ugv1", ["--replay", str(recording), "--rate", "max"])
+        obs.wait_for(lambda: obs.counter("ugv1/eigenspace", "last_seq") >= fa[-1].seq, 120, "ugv1 mapped",
+                     check)
+        log_path = tmp_path / "logs" / "ugv2_crossloc.log"
+        with open(log_path, "wb") as fh:
+            proc = subprocess.Popen(
+                [sys.executable, "-c", "from services.crossloc import main; "
+                 f"main(vehicle='ugv2', peer='ugv1', connect={system.endpoint!r})"],
+                stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
+                env={**child_env(), "HIERMAP_PARENT_PID": str(os.getpid())})
+        system.group.children.append(Child("ugv2/crossloc", proc, log_path))
+        obs.wait_alive({"ugv2/crossloc"}, 120, check)
+        system.start_service("ingest", "ugv2", ["--replay", str(recording), "--rate", "max"])
+        wait(lambda: len(got["belief"]) >= len(fb), 120, "cross beliefs of every ugv2 frame", check)
+        for s in subs:
+            s.undeclare()
+    beliefs = sorted(got["belief"], key=lambda b: b.seq)
+    assert [b.seq for b in beliefs] == [f.seq for f in fb]
+    for b, r in zip(beliefs, ref.beliefs, strict=True):
+        assert (b.node_id, b.prob, b.p_unmapped, b.confidence, b.hypothesis) == (
+            r.node_id, r.prob, r.p_unmapped, r.confidence, r.hypothesis), b.seq
+    cross = [e for e in got["loop"] if e.matched_vehicle]
+    assert cross and all(e.matched_vehicle == "ugv1" and e.vehicle == "ugv2" for e in cross)
+    def key(e):  # noqa: ANN001, ANN202
+        return e.seq, e.kind, e.matched_node
+
+    assert [key(e) for e in cross] == [key(e) for e in ref.events]
