@@ -201,8 +201,8 @@ def fleet_map(prefix: str, connect: str, timeout_s: float = 5.0) -> dict[str, An
         for key, msg in ask(f"{prefix}/*/query/node", m.NodeQueryReply):
             vehicles.setdefault(split_key(key, prefix)[0], {})["node"] = _node(msg)
         for key, msg in ask(f"{prefix}/*/cross/*/query/node", m.NodeQueryReply):
-            parts = key.split("/")
-            vehicles.setdefault(parts[-4], {}).setdefault("cross", {})[parts[-3]] = _node(msg)
+            v, suffix = split_key(key, prefix)  # suffix: cross/<peer>/query/node
+            vehicles.setdefault(v, {}).setdefault("cross", {})[suffix.split("/")[1]] = _node(msg)
         for _key, msg in ask(f"{prefix}/*/query/map", m.SubmapConfiguration):
             configs.append(msg.to_core())
             vehicles.setdefault(msg.vehicle, {})

@@ -217,7 +217,7 @@ def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tm
                 assert time.monotonic() < t_end, f"timed out waiting for {what}"
                 cond.wait(0.2)
 
-    with start_system(["ugv1", "ugv2"], services=("segmentation", "eigenspace", "bayes"),
+    with start_system(["ugv1", "ugv2"], services=("segmentation", "eigenspace", "bayes", "lcai"),
                       log_dir=tmp_path / "logs") as system:
         obs, check = system.observer, system.group.check
         sub = system.session.declare_subscriber
@@ -237,6 +237,9 @@ def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tm
         obs.wait_alive({"ugv2/crossloc"}, 120, check)
         system.start_service("ingest", "ugv2", ["--replay", str(recording), "--rate", "max"])
         wait(lambda: len(got["belief"]) >= len(fb), 120, "cross beliefs of every ugv2 frame", check)
+        from services.crossloc import fleet_map
+
+        merged = fleet_map("hiermap", system.endpoint, timeout_s=10.0)
         for s in subs:
             s.undeclare()
     beliefs = sorted(got["belief"], key=lambda b: b.seq)
@@ -250,3 +253,12 @@ def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tm
         return e.seq, e.kind, e.matched_node
 
     assert [key(e) for e in cross] == [key(e) for e in ref.events]
+    # the operator's merged view: both vehicles, their submap chains, ugv2's place in ugv1's map
+    assert set(merged["vehicles"]) == {"ugv1", "ugv2"}
+    assert merged["vehicles"]["ugv1"]["node"]["seq"] == fa[-1].seq
+    assert merged["vehicles"]["ugv2"]["cross"]["ugv1"]["seq"] == fb[-1].seq
+    n_sub = {v: o[-1].label.submap_id + 1 for v, o in (("ugv1", oa), ("ugv2", ob))}
+    assert {v: x["n_submaps"] for v, x in merged["vehicles"].items()} == n_sub
+    assert merged["n_submaps"] == sum(n_sub.values())
+    assert [(c["seq"], c["matched_node"]) for c in merged["cross_loops"]] == [
+        (e.seq, e.matched_node) for e in ref.events if e.kind == "confirmed"]

@@ -13,7 +13,8 @@ same world frame. For query frame t and radius r:
 Ours: `CrossVehicleLocalizer` fed with A's map state — `timing="final"`: A's final model and all
 labels before B's first frame; `timing="live"`: as published over time (A's labels and models up to
 B's current stamp, the two runs starting together). Peer: the single-scan nearest A frame in A's
-final eigenspace (score −distance), scored at node level (its node) and at frame level.
+final eigenspace (score −distance; with "live" only among A's frames recorded by then), scored at
+node level (its node) and at frame level.
 """
 
 from __future__ import annotations
@@ -99,8 +100,11 @@ def run_cross(map_out: Sequence[StepOutput], map_frames: Sequence[Frame], query_
 
 
 def nearest_frame_peer(map_frames: Sequence[Frame], query_frames: Sequence[Frame], model: object,
-                       pipeline_cfg: object | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Single-scan peer: (target (n_b,) nearest A frame in A's final eigenspace, score = −distance)."""
+                       pipeline_cfg: object | None = None,
+                       n_available: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Single-scan peer: (target (n_b,) nearest A frame in A's final eigenspace, score = −distance).
+
+    n_available (n_b,): only A frames j < n_available[t] may be named (−1 / −inf when none)."""
     from hiermap.eval.ours import reproject
 
     wa = reproject(map_frames, model, pipeline_cfg)  # type: ignore[arg-type]
@@ -111,9 +115,12 @@ def nearest_frame_peer(map_frames: Sequence[Frame], query_frames: Sequence[Frame
     for i0 in range(0, len(wb), 512):
         blk = wb[i0: i0 + 512]
         d2 = sq_a[None, :] - 2.0 * blk @ wa.T + np.sum(blk**2, axis=1)[:, None]
+        if n_available is not None:
+            d2[np.arange(len(wa))[None, :] >= n_available[i0: i0 + 512, None]] = np.inf
         j = np.argmin(d2, axis=1)
-        target[i0: i0 + 512] = j
-        score[i0: i0 + 512] = -np.sqrt(np.maximum(d2[np.arange(len(blk)), j], 0.0))
+        best = d2[np.arange(len(blk)), j]
+        target[i0: i0 + 512] = np.where(np.isfinite(best), j, -1)
+        score[i0: i0 + 512] = np.where(np.isfinite(best), -np.sqrt(np.maximum(best, 0.0)), -np.inf)
     return target, score
 
 
@@ -144,7 +151,9 @@ def evaluate_fleet(map_frames: Sequence[Frame], query_frames: Sequence[Frame], m
     nodes_a = np.array([o.label.node_id for o in map_out], np.int64)
     ours_t = np.array([b.node_id if b.relocalized else -1 for b in run.beliefs], np.int64)
     ours_c = np.array([b.confidence for b in run.beliefs])
-    peer_t, peer_s = nearest_frame_peer(map_frames, query_frames, models[-1], pc)
+    avail = run.n_map_frames if timing == "live" else None
+    peer_t, peer_s = nearest_frame_peer(map_frames, query_frames, models[-1], pc, avail)
+    peer_node = np.where(peer_t >= 0, nodes_a[np.maximum(peer_t, 0)], -1)
     result: dict = {"timing": timing, "n_map_frames": len(map_frames), "n_query_frames": len(query_frames),
                     "n_map_nodes": int(nodes_a.max()) + 1, "map_model_version": int(models[-1].version),
                     "events": {k: sum(e.kind == k for e in run.events) for k in ("opened", "confirmed",
@@ -152,16 +161,13 @@ def evaluate_fleet(map_frames: Sequence[Frame], query_frames: Sequence[Frame], m
                     "radii": {}}
     confirmed = [e for e in run.events if e.kind == "confirmed"]
     for r in radii_m:
-        avail = run.n_map_frames if timing == "live" else None
         near = cross_near(pb, pa, r, 1.0, avail)
-        near_all = near if avail is None else cross_near(pb, pa, r, 1.0)
         idx = {f.seq: i for i, f in enumerate(query_frames)}
         ok_conf = sum(bool(node_correct(near[[idx[e.seq]]], np.array([e.matched_node]), nodes_a)[0])
                       for e in confirmed)
         curves = {"ours": score(ours_t, ours_c, node_correct(near, ours_t, nodes_a), near),
-                  "eigen_nn_node": score(nodes_a[peer_t], peer_s, node_correct(near_all, nodes_a[peer_t],
-                                                                               nodes_a), near_all),
-                  "eigen_nn_frame": score(peer_t, peer_s, frame_correct(near_all, peer_t), near_all)}
+                  "eigen_nn_node": score(peer_node, peer_s, node_correct(near, peer_node, nodes_a), near),
+                  "eigen_nn_frame": score(peer_t, peer_s, frame_correct(near, peer_t), near)}
         result["radii"][f"{r:g}"] = {
             "n_revisits": int(near.any(axis=1).sum()),
             "confirmed_correct": int(ok_conf), "confirmed": len(confirmed),
