@@ -8,8 +8,9 @@ Three measurements, all on seeded synthetic 361-beam frames (hiermap.benchmarks.
   running sums make flat (method.md §2 Decision);
 * peak traced memory (tracemalloc) and max RSS of a full HierMapper run over `memory_frames` frames.
 
-Times are wall-clock `perf_counter` on this machine; OpenBLAS threads matter (run with
-OPENBLAS_NUM_THREADS=1 on a shared machine, see docs/method-impl.md).
+Step and rebuild times are this process's CPU time (`time.process_time`, so a busy shared machine
+does not count other processes' slices against us); the memory run reports wall-clock seconds.
+OpenBLAS threads matter (run with OPENBLAS_NUM_THREADS=1 on a shared machine, docs/method-impl.md).
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ def step_costs(n_beams: int = 361, n_components: int = 40, n_submaps: int = 500,
     n_warm = n_submaps * submap_len + 1
     total = n_warm + n_measure
     t_seg, t_eig, t_bay, t_all = [], [], [], []
-    pc = time.perf_counter
+    pc = time.process_time
     for i, f in enumerate(frame_stream(total, n_beams, submap_len, seed)):
         measuring = i >= n_warm
         if not measuring:
@@ -104,19 +105,24 @@ def step_costs(n_beams: int = 361, n_components: int = 40, n_submaps: int = 500,
 
 def rebuild_times(stored: tuple[int, ...] = (1_000, 10_000, 100_000), n_submaps: int = 500,
                   n_beams: int = 361, n_components: int = 40, seed: int = 0,
-                  progress: Callable[[int, int], None] | None = None) -> list[tuple[int, int, float]]:
-    """[(stored frames, submaps, median ms of the last 5 rebuilds)] with the same number of submaps."""
+                  progress: Callable[[int, int], None] | None = None,
+                  exemplar_spacing_m: float | None = 2.0) -> list[tuple[int, int, float]]:
+    """[(stored frames, submaps, median ms of the last 5 rebuilds)] with the same number of submaps.
+
+    Frames are 1 m apart, so with exemplars on (every `exemplar_spacing_m`) their number, and the
+    projection of them at each rebuild, grows with the frames here; `None` measures the sums alone.
+    """
     rows = []
     for n in stored:
         submap_len = max(2, n // n_submaps)
-        es = Eigenspace(EigenspaceConfig(n_components=n_components))
+        es = Eigenspace(EigenspaceConfig(n_components=n_components, exemplar_spacing_m=exemplar_spacing_m))
         times: list[float] = []
         for i, f in enumerate(frame_stream(n + 1, n_beams, submap_len, seed)):
             lab = forced_label(i, submap_len, submap_len)
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             _, model = es.step(f, lab)
             if model is not None:
-                times.append(time.perf_counter() - t0)
+                times.append(time.process_time() - t0)
             if progress is not None and i % 1000 == 0:
                 progress(i, n)
         rows.append((n, len(es._ids), float(np.median(times[-5:]) * 1e3)))

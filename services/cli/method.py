@@ -55,11 +55,13 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             costs = step_costs(beams, components, submaps, n_measure=measure, progress=prog)
             bar.update(task, description="rebuilds")
             rebuilds = rebuild_times(counts, submaps, beams, components, progress=prog)
+            rebuilds_sums = rebuild_times(counts, submaps, beams, components, progress=prog,
+                                          exemplar_spacing_m=None)
             mem = None
             if memory_frames:
                 bar.update(task, description="peak memory")
                 mem = peak_memory(memory_frames, n_beams=beams, progress=prog)
-        t = Table(title=f"hiermap bench core ({beams} beams, λ={components}, {submaps} submaps; "
+        t = Table(title=f"hiermap bench core, CPU time ({beams} beams, λ={components}, {submaps} submaps; "
                         f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')})")
         for c in ("stage", "median ms", "p99 ms", "frames"):
             t.add_column(c, justify="right" if c != "stage" else "left")
@@ -67,10 +69,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             t.add_row(c.name, f"{c.median_ms:.3f}", f"{c.p99_ms:.3f}", str(c.n))
         console.print(t)
         r = Table(title="eigenspace rebuild vs stored frames (median of the last 5)")
-        for c in ("stored frames", "submaps", "rebuild ms"):
+        for c in ("stored frames", "submaps", "rebuild ms (default)", "rebuild ms (no exemplars)"):
             r.add_column(c, justify="right")
-        for n, ns, ms in rebuilds:
-            r.add_row(str(n), str(ns), f"{ms:.1f}")
+        for (n, ns, ms), (_, _, ms0) in zip(rebuilds, rebuilds_sums, strict=True):
+            r.add_row(str(n), str(ns), f"{ms:.1f}", f"{ms0:.1f}")
         console.print(r)
         if mem is not None:
             per = mem[2] / memory_frames * 1e3
@@ -78,7 +80,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                           f"max RSS {mem[1]:.0f} MB, {mem[2]:.1f} s ({per:.2f} ms/frame incl. rebuilds)")
         if json_out is not None:
             out = {"step": [c.__dict__ for c in costs],
-                   "rebuild": [{"stored": n, "submaps": ns, "ms": ms} for n, ns, ms in rebuilds],
+                   "rebuild": [{"stored": n, "submaps": ns, "ms": ms, "ms_no_exemplars": ms0}
+                               for (n, ns, ms), (_, _, ms0) in zip(rebuilds, rebuilds_sums, strict=True)],
                    "memory": None if mem is None else {"frames": memory_frames, "peak_traced_mb": mem[0],
                                                        "max_rss_mb": mem[1], "seconds": mem[2]}}
             json_out.write_text(json.dumps(out, indent=2))
