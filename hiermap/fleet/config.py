@@ -23,7 +23,7 @@ class CrossLocConfig(BaseModel):
     obs_weight: float = Field(0.03, ge=0, description="tempering of the log-likelihood per frame")
     evidence_spacing_m: float = Field(1.0, gt=0, description="travel that counts as one full observation")
     var_floor: float = Field(1e-3, gt=0, description="floor on per-dimension variances")
-    unmapped_offset: float = Field(-90.0, description="added to the T^0 log-likelihood (before weighting)")
+    unmapped_offset: float = Field(-60.0, description="added to the T^0 log-likelihood (before weighting)")
     motion_sigma_m: float = Field(3.0, gt=0, description="σ of the foreign node motion model, metres")
     band_sigmas: float = Field(3.0, gt=0)
     p_enter_per_m: float = Field(0.02, ge=0, le=1, description="T^0 → foreign map, per metre")

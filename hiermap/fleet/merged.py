@@ -47,3 +47,48 @@ def merge_configurations(configs: Sequence[SubmapConfiguration]) -> dict[str, An
     return {"vehicles": vehicles, "n_submaps": len(rows),
             "common_frame": bool(vehicles) and all(x["frame"] == "image" for x in vehicles.values()),
             "submaps": rows}
+
+
+def register_fleet(frames_by_vehicle: dict[str, Sequence[Any]], image: Any, lcai_cfg: Any = None,
+                   min_submap_m: float = 40.0) -> dict[str, Any]:
+    """Register every vehicle's submap chain to the shared image (thesis §4, `hiermap.lcai.optimize`)
+    and merge them: the fleet map in the image's world frame, scored against ground truth.
+
+    frames_by_vehicle: {vehicle: frames (with gt_pose)}; each chain starts at the vehicle's first
+    gt pose (the start pose known in the image frame, e.g. where the vehicle was set down) and is cut
+    into submaps of >= `min_submap_m` (as `hiermap eval-lcai`); loops: ground-truth revisit pairs of
+    the vehicle itself (`loop_pairs_from_ground_truth`). Returns {"merged": merge_configurations(...),
+    "vehicles": {v: {"rms_odometry_m", "rms_lcai_m", "n_submaps", "seconds"}}, "rms_fleet_odometry_m",
+    "rms_fleet_lcai_m"} (RMS of all submap origins but each chain's first, eq 4.56).
+    """
+    from dataclasses import replace
+
+    from hiermap.lcai.config import ConfigurationConfig, LcaiConfig
+    from hiermap.lcai.configuration import build_configuration, ground_truth_origins, with_loops
+    from hiermap.lcai.evaluation import loop_pairs_from_ground_truth, submap_errors
+    from hiermap.lcai.optimize import optimize
+    from hiermap.segmentation import SegmentationConfig, Segmenter
+
+    cfg = lcai_cfg if lcai_cfg is not None else LcaiConfig()
+    out: dict[str, Any] = {"vehicles": {}}
+    finals, errs_o, errs_l = [], [], []
+    for v, frames in sorted(frames_by_vehicle.items()):
+        seg = Segmenter(SegmentationConfig(min_submap_m=min_submap_m))
+        labels = [seg.step(f) for f in frames]
+        conf, clouds = build_configuration(frames, labels, ConfigurationConfig(),
+                                           start_pose=frames[0].gt_pose)
+        conf = with_loops(conf, loop_pairs_from_ground_truth(frames, labels))
+        res = optimize(conf, clouds, image, cfg)
+        gt = ground_truth_origins(frames, labels)
+        rms_o, e_o = submap_errors(conf.poses, gt)
+        rms_l, e_l = submap_errors(res.final.poses, gt)
+        errs_o.append(e_o[1:])
+        errs_l.append(e_l[1:])
+        finals.append(replace(res.final, vehicle=v))
+        out["vehicles"][v] = {"n_submaps": int(len(conf.submap_ids)), "rms_odometry_m": rms_o,
+                              "rms_lcai_m": rms_l, "seconds": float(res.seconds.get("total", float("nan"))),
+                              "reason": res.reason}
+    out["merged"] = merge_configurations(finals)
+    out["rms_fleet_odometry_m"] = float(np.sqrt(np.mean(np.concatenate(errs_o) ** 2)))
+    out["rms_fleet_lcai_m"] = float(np.sqrt(np.mean(np.concatenate(errs_l) ** 2)))
+    return out

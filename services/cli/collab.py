@@ -81,6 +81,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         config: Path | None = typer.Option(None, "--config", help="CrossLocConfig JSON/YAML."),
         pipeline_config: str | None = typer.Option(None, "--pipeline-config", help="PipelineConfig file."),
         radii: str = typer.Option("3,5", "--radii", help="Comma-separated radii r (m)."),
+        merged: bool = typer.Option(False, "--merged", help="Also register both vehicles to the "
+                                    "recording's image (LCAI) and score the merged map."),
     ) -> None:
         from rich.progress import Progress
 
@@ -112,6 +114,15 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             out_b = run_batch(fb, pc)
             bar.update(task, description="cross-vehicle relocalization + peer")
             res = evaluate_fleet(fa, fb, map_vehicle, cfg, pc, radii_m, timing, out_a, out_b)
+            if merged:
+                from hiermap.fleet.merged import register_fleet
+                from schemas.recording import read_images
+
+                images = read_images(recording)
+                if not images:
+                    raise InputError(f"{recording}: no image channel; --merged registers to the UAV image")
+                bar.update(task, description="LCAI: both vehicles to the image")
+                res["merged_map"] = register_fleet({map_vehicle: fa, query_vehicle: fb}, images[-1])
         res.update(recording=str(recording), map_vehicle=map_vehicle, query_vehicle=query_vehicle,
                    config=json.loads(cfg.model_dump_json()))
         rows = []
@@ -124,6 +135,12 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         _table(f"{query_vehicle} against {map_vehicle}'s map ({timing}): {res['n_query_frames']} query "
                f"frames, {res['n_map_nodes']} map nodes; events opened {ev['opened']} confirmed "
                f"{ev['confirmed']} rejected {ev['rejected']}", rows)
+        if merged:
+            mm = res["merged_map"]
+            cols = ("n_submaps", "rms_odometry_m", "rms_lcai_m", "seconds")
+            _table(f"merged map in the image frame: RMS of {mm['merged']['n_submaps']} submap origins, fleet "
+                   f"odometry {mm['rms_fleet_odometry_m']:.2f} m -> LCAI {mm['rms_fleet_lcai_m']:.2f} m",
+                   [{"vehicle": v, **{k: x[k] for k in cols}} for v, x in mm["vehicles"].items()])
         if plots is not None:
             from hiermap.fleet.plots import plot_fleet_pr
 
