@@ -1,0 +1,150 @@
+"""LCAI in the service without zenoh: trigger coalescing, the exact trigger state, fallbacks.
+
+The worker runs on a thread; a fake `run` that blocks on an event holds it busy, so the test decides
+when triggers arrive relative to the running job (waits are conditions with deadlines, no sleeps).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from services.lcai_worker import Coalescer, Job, JobResult, LcaiWorker, Trigger, run_job
+
+
+def wait_for(cond, deadline_s: float = 10.0) -> None:
+    end = time.monotonic() + deadline_s
+    while not cond():
+        assert time.monotonic() < end, "condition not met before the deadline"
+        time.sleep(0.005)  # polling a condition with a deadline, not synchronizing by time
+
+
+def test_triggers_while_busy_coalesce_into_one_run_with_the_latest_state() -> None:
+    started: list[Trigger] = []
+    release = threading.Event()
+
+    def run(job: Job) -> JobResult:
+        started.append(job.trigger)
+        assert release.wait(10)
+        return JobResult(job.trigger, None, [])
+
+    worker = LcaiWorker(
+        lambda t: Job(t, [], [], np.zeros((0, 2), np.int64), None, None), run=lambda job: run(job)
+    )
+    try:
+        worker.submit(Trigger(10, 1, "loop"))
+        wait_for(lambda: len(started) == 1)
+        for t in (Trigger(20, 1, "loop"), Trigger(15, 2, "image"), Trigger(30, 2, "loop")):
+            worker.submit(t)  # all while the first job runs
+        release.set()
+        wait_for(lambda: worker.results.qsize() == 2 and worker.coalescer.idle)
+        assert started == [Trigger(10, 1, "loop"), Trigger(30, 2, "image+loop")]
+        assert worker.coalescer.coalesced == 2 and worker.coalescer.runs == 2
+    finally:
+        release.set()
+        worker.close()
+
+
+def test_the_seq_of_a_run_never_goes_back() -> None:
+    c = Coalescer()
+    c.submit(Trigger(50, 1, "image"))
+    t = c.take(1.0)
+    assert t == Trigger(50, 1, "image")
+    c.done(t)
+    c.submit(Trigger(30, 1, "loop"))  # a late loop event: its state is the newer chain, loops ≤ 50
+    assert c.take(1.0) == Trigger(50, 1, "loop")
+    assert c.take(0.01) is None  # busy: nothing more
+
+
+def test_a_failing_job_is_counted_and_the_worker_keeps_going() -> None:
+    def run(job: Job) -> JobResult:
+        if job.trigger.seq == 1:
+            raise RuntimeError("boom")
+        return JobResult(job.trigger, None, [])
+
+    worker = LcaiWorker(lambda t: Job(t, [], [], np.zeros((0, 2)), None, None), run=run)
+    try:
+        worker.submit(Trigger(1, 1, "loop"))
+        wait_for(lambda: worker.errors == 1 and worker.coalescer.idle)
+        worker.submit(Trigger(2, 1, "loop"))
+        wait_for(lambda: worker.results.qsize() == 1)
+    finally:
+        worker.close()
+
+
+@pytest.fixture(scope="module")
+def world():
+    from hiermap.lcai.synthetic import SyntheticWorldConfig, label_by_distance, make_world
+
+    w = make_world(SyntheticWorldConfig(laps=1, seed=1))
+    return w, label_by_distance(w.frames, 20.0)
+
+
+def test_the_job_of_a_trigger_holds_exactly_the_state_up_to_its_seq(world) -> None:
+    from schemas import messages as m
+    from schemas.keys import Keys
+    from services.lcai import LcaiStage
+    from services.settings import ServiceSettings
+
+    w, labels = world
+    stage = LcaiStage(ServiceSettings(), Keys())
+    stage.images[1] = w.image
+    stage.image_version = 1
+    half = len(w.frames) // 2
+    for fr, lb in zip(w.frames[:half], labels[:half], strict=True):
+        stage.process(fr.seq, {"frame": m.Frame.from_core(fr), "label": m.Label.from_core(lb)})
+    s = labels[half - 1].seq
+    loop = m.LoopEvent(
+        vehicle="ugv1",
+        seq=s,
+        kind="confirmed",
+        query_node=0,
+        matched_node=0,
+        matched_submap=0,
+        confidence=0.9,
+    )
+    stage.on_side("loop", loop)
+    job_now = stage.make_job(Trigger(s - 5, 1, "loop"))
+    for fr, lb in zip(w.frames[half:], labels[half:], strict=True):  # more frames arrive meanwhile
+        stage.process(fr.seq, {"frame": m.Frame.from_core(fr), "label": m.Label.from_core(lb)})
+    job_later = stage.make_job(Trigger(s - 5, 1, "loop"))
+    assert [f.seq for f in job_later.frames] == [f.seq for f in job_now.frames] == list(range(s - 4))
+    assert job_later.loops.shape == (0, 2)  # the loop at s is after the trigger's seq
+    with_loop = stage.make_job(Trigger(s, 1, "loop"))
+    assert with_loop.loops.tolist() == [[0, labels[half - 1].submap_id]]
+    assert np.array_equal(with_loop.start_pose, w.frames[0].gt_pose)
+    # the same job gives the same bytes (seeded GA), whenever it runs
+    from hiermap.lcai.config import LcaiConfig
+
+    quick = LcaiConfig(population=24, generations=15, snake_iterations=5)
+    a, b = run_job(job_now, lcai_cfg=quick), run_job(job_later, lcai_cfg=quick)
+    assert a.reason == "" and a.config.method == "lcai"
+    assert np.array_equal(a.config.poses, b.config.poses) and a.config.energy == b.config.energy
+
+
+def test_bad_image_falls_back_to_the_unoptimized_chain_with_a_reason(world) -> None:
+    from dataclasses import replace
+
+    w, labels = world
+    k = len(w.frames) // 2
+    blank = replace(w.image, pixels=np.full_like(w.image.pixels, 200))
+    far = replace(w.image, origin_xy_m=np.asarray(w.image.origin_xy_m) + 5000.0)
+    for image, words in ((blank, "image"), (far, "cover")):
+        job = Job(
+            Trigger(k, 1, "image"),
+            w.frames[:k],
+            labels[:k],
+            np.zeros((0, 2), np.int64),
+            image,
+            w.frames[0].gt_pose,
+        )
+        res = run_job(job)
+        assert words in res.reason and "LcaiError" in res.reason
+        assert res.config.method == "odometry" and np.all(np.isfinite(res.config.poses))
+        assert len(res.clouds) == res.config.poses.shape[0]
+    # no image at all, or no frames: no job (nothing to publish)
+    res = run_job(Job(Trigger(k, 1, "image"), w.frames[:k], labels[:k], np.zeros((0, 2)), None, None))
+    assert res.reason and res.config.method == "odometry"
