@@ -163,15 +163,16 @@ def main(**overrides: Any) -> None:
     from services.settings import load_settings
     from services.stage import StageRuntime
 
-    faulthandler.register(signal.SIGUSR1, all_threads=True)
     settings = load_settings(CrossLocSettings, **overrides)
     try:
         keys = Keys(settings.prefix, settings.vehicle)
     except MessageError as exc:
         raise InputError(str(exc)) from None
+    stage = CrossLocStage(settings, keys)  # bad settings fail here, before any process-wide change
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 <pid>`: stacks into the log
     if settings.nice:
         os.nice(settings.nice)
-    runtime = StageRuntime(CrossLocStage(settings, keys), settings, keys)
+    runtime = StageRuntime(stage, settings, keys)
     runtime.install_signal_handlers()
     runtime.run()
 

@@ -262,3 +262,23 @@ def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tm
     assert merged["n_submaps"] == sum(n_sub.values())
     assert [(c["seq"], c["matched_node"]) for c in merged["cross_loops"]] == [
         (e.seq, e.matched_node) for e in ref.events if e.kind == "confirmed"]
+
+
+def test_crossloc_and_fleet_map_commands_teach_and_refuse_bad_settings() -> None:
+    import typer
+    from typer.testing import CliRunner
+
+    from hiermap.errors import ConfigError
+    from services.cli import collab
+    from services.crossloc import main
+
+    app = typer.Typer()
+    collab.register(app, typer.Typer())
+    r = CliRunner().invoke(app, ["crossloc", "--help"])
+    assert r.exit_code == 0 and "matched_vehicle" in r.output and "Example" in r.output
+    r = CliRunner().invoke(app, ["fleet-map", "--help"])
+    assert r.exit_code == 0 and "query/map" in r.output
+    with pytest.raises(ConfigError, match="peer='ugv2' equals vehicle"):
+        main(vehicle="ugv2", peer="ugv2")
+    with pytest.raises(ConfigError, match="HIERMAP_PEER"):
+        main(vehicle="ugv2", peer="ugv 1")
