@@ -14,7 +14,9 @@ from __future__ import annotations
 import json
 import threading
 import time
+from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -40,7 +42,21 @@ def blocks(tmp_path_factory: pytest.TempPathFactory):
         rec.write_frame(fr)
     rec.write_image(w.image)
     rec.close()
-    return str(path), w.frames[:LIMIT]
+    images = {}  # a blank image (bad input: falls back) and a blurred one (a new, valid image)
+    blurred = cv2.GaussianBlur(w.image.pixels, (0, 0), 1.0)
+    for name, pixels in (("blank", np.full_like(w.image.pixels, 200)), ("blurred", blurred)):
+        images[name] = str(path.with_name(f"{name}.mcap"))
+        rec = RecordingWriter(images[name], foxglove=False)
+        rec.write_image(replace(w.image, pixels=pixels, source=name))
+        rec.close()
+    return str(path), w.frames[:LIMIT], images
+
+
+def query_map(session) -> tuple[m.SubmapConfiguration, dict]:
+    reply = next(r.ok for r in session.get("hiermap/ugv1/query/map", timeout=5) if r.ok is not None)
+    return codec.decode(reply.payload.to_bytes(), m.SubmapConfiguration), json.loads(
+        reply.attachment.to_bytes()
+    )
 
 
 def rms_m(poses: np.ndarray, gt: np.ndarray) -> float:
@@ -51,7 +67,7 @@ def rms_m(poses: np.ndarray, gt: np.ndarray) -> float:
 def test_confirmed_loop_gives_an_optimized_map_better_than_odometry(tmp_path, blocks, offline_reference):
     from hiermap.lcai.configuration import build_configuration, ground_truth_origins
 
-    recording, frames = blocks
+    recording, frames, images = blocks
     out = tmp_path / "dist.mcap"
     got: list[tuple[m.SubmapConfiguration, float]] = []
     clouds: dict[tuple[int, int], m.SubmapCloud] = {}
@@ -110,10 +126,46 @@ def test_confirmed_loop_gives_an_optimized_map_better_than_odometry(tmp_path, bl
                 system.group.check()
                 cond.wait(0.25)
         lcai = optimized()[-1]
-        reply = next(r.ok for r in s.get("hiermap/ugv1/query/map", timeout=5) if r.ok is not None)
-        answered = codec.decode(reply.payload.to_bytes(), m.SubmapConfiguration)
-        info = json.loads(reply.attachment.to_bytes())
+        answered, info = query_map(s)
+        with cond:
+            newest_lcai = max(c.version for c, _ in got if c.method == "lcai")
         diag_lcai = obs.diag["ugv1/lcai"].counters
+        # a blank image: LcaiError -> the unoptimized chain of the trigger's state, the reason, no crash
+        system.group.start(
+            "uav2",
+            [
+                "service",
+                "uav",
+                "--vehicle",
+                "uav2",
+                "--connect",
+                system.endpoint,
+                "--recording",
+                images["blank"],
+            ],
+        )
+        obs.wait_for(
+            lambda: obs.counter("ugv1/lcai", "lcai_fallbacks", 0) >= 1, 60, "fallback", system.group.check
+        )
+        _, info_blank = query_map(s)
+        # a new valid image: re-optimized at the last seq consumed, trigger "image"
+        system.group.start(
+            "uav3",
+            [
+                "service",
+                "uav",
+                "--vehicle",
+                "uav3",
+                "--connect",
+                system.endpoint,
+                "--recording",
+                images["blurred"],
+            ],
+        )
+        obs.wait_for(
+            lambda: query_map(s)[1].get("image_version") == 3, 90, "image re-optimization", system.group.check
+        )
+        by_image, info_image = query_map(s)
         for sub in subs:
             sub.undeclare()
     # the optimized chain of exactly the frames up to the loop's seq beats the odometry chain
@@ -129,13 +181,23 @@ def test_confirmed_loop_gives_an_optimized_map_better_than_odometry(tmp_path, bl
     # versions only grow on the key; the query answers the newest optimized one, with its trigger
     versions = [c.version for c, _t in got]
     assert versions == sorted(versions) and len(set(versions)) == len(versions)
-    assert answered.method == "lcai" and answered.version == max(
-        c.version for c, _ in got if c.method == "lcai"
-    )
+    assert answered.method == "lcai" and answered.version == newest_lcai
     assert info["method"] == "lcai" and info["seq"] == answered.seq and "loop" in info["trigger"]
     # the clouds of that version, one per submap
     assert {sid for ver, sid in clouds if ver == lcai.version} == set(lcai.submap_ids.tolist())
     assert diag_lcai["lcai_published"] >= 1 and diag_lcai["lcai_errors"] == 0
+    fallback = [c for c, _t in got if c.method == "odometry" and c.version > lcai.version]
+    assert fallback and all(np.all(np.isfinite(c.poses)) for c in fallback)
+    assert (
+        "LcaiError" in info_blank["last_reason"] and info_blank["version"] == lcai.version
+    )  # still the optimum
+    assert info_image["trigger"] == "image" and by_image.method == "lcai" and by_image.seq == LIMIT - 1
+    assert by_image.version > max(c.version for c in fallback)
+    gt_all = ground_truth_origins(frames, [lb.to_core() for lb in ref["label"]])
+    odo_all, _ = build_configuration(
+        frames, [lb.to_core() for lb in ref["label"]], start_pose=frames[0].gt_pose
+    )
+    assert rms_m(by_image.poses, gt_all) < rms_m(odo_all.poses, gt_all)
     # the other stages are unaffected: all beliefs came, and every stream equals the offline pipeline
     dist = recorded_messages(str(out))
     assert len(dist["belief"]) == LIMIT
