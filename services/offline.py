@@ -38,39 +38,21 @@ SERVICE = "offline"
 
 
 def apply_overrides(cfg: Any, sets: Sequence[str]) -> Any:
-    """A new PipelineConfig from `cfg` with dotted `key=value` overrides (validated)."""
-    from hiermap.pipeline import PipelineConfig
+    """A new PipelineConfig from `cfg` with `--set key=value` overrides (dotted keys, validated).
 
-    data = cfg.model_dump()
+    Values are parsed as JSON when they parse (`2`, `true`, `"x"`, `[1, 2]`), else taken as strings."""
+    from hiermap.eval.ablation import override
+
+    updates: dict[str, Any] = {}
     for item in sets:
         if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set bayes.sigma_t=2.0")
+            raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set bayes.gamma=0.5")
         key, raw = item.split("=", 1)
-        parts = key.strip().split(".")
-        node = data
-        for i, p in enumerate(parts[:-1]):
-            if not isinstance(node, dict) or p not in node:
-                raise ConfigError(
-                    f"--set {item!r}: no section {'.'.join(parts[: i + 1])!r}; sections: {sorted(data)}"
-                )
-            node = node[p]
-        if not isinstance(node, dict) or parts[-1] not in node:
-            known = sorted(node) if isinstance(node, dict) else []
-            raise ConfigError(f"--set {item!r}: unknown key {key!r}; known here: {known}")
         try:
-            value = json.loads(raw)
+            updates[key.strip()] = json.loads(raw)
         except json.JSONDecodeError:
-            value = raw
-        node[parts[-1]] = value
-    try:
-        return PipelineConfig.model_validate(data)
-    except Exception as exc:
-        errors = getattr(exc, "errors", None)
-        if errors:
-            e = errors()[0]
-            loc = ".".join(str(p) for p in e["loc"])
-            raise ConfigError(f"config {loc}={e.get('input')!r}: {e['msg']}") from None
-        raise ConfigError(str(exc)) from None
+            updates[key.strip()] = raw
+    return override(cfg, updates)
 
 
 def load_config(path: str | None, sets: Sequence[str] = ()) -> Any:
