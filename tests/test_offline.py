@@ -54,12 +54,22 @@ def test_run_writes_every_output_channel(run_out: Path) -> None:
 
 
 def test_offline_outputs_equal_in_memory_pipeline(short: Path, run_out: Path) -> None:
-    from hiermap.pipeline import PipelineConfig
-    from services.compare import diff_outputs, offline_messages, recorded_messages
+    # The in-memory side runs in a child with the CLI's BLAS threading (one thread, see
+    # services.launcher.child_env): a different thread count may round the eigendecomposition differently.
+    from services.launcher import child_env
 
-    cfg = PipelineConfig.model_validate({"bayes": {"top_k": 8}})
-    in_memory = offline_messages(str(short), pipeline_config=cfg)
-    assert diff_outputs(in_memory, recorded_messages(str(run_out))) == []
+    code = (
+        "import json, sys\n"
+        "from hiermap.pipeline import PipelineConfig\n"
+        "from services.compare import diff_outputs, offline_messages, recorded_messages\n"
+        "cfg = PipelineConfig.model_validate({'bayes': {'top_k': 8}})\n"
+        "print(json.dumps(diff_outputs(offline_messages(sys.argv[1], pipeline_config=cfg), "
+        "recorded_messages(sys.argv[2]))))\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code, str(short), str(run_out)], capture_output=True,
+                         text=True, cwd=REPO, env=child_env(), timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout) == []
 
 
 def test_eval_json_and_plots(run_out: Path, tmp_path: Path) -> None:
