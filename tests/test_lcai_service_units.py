@@ -93,7 +93,7 @@ def test_the_job_of_a_trigger_holds_exactly_the_state_up_to_its_seq(world) -> No
     stage = LcaiStage(ServiceSettings(), Keys())
     stage.images[1] = w.image
     stage.image_version = 1
-    half = len(w.frames) // 2
+    half = 150  # 5 submaps: a quick optimization
     for fr, lb in zip(w.frames[:half], labels[:half], strict=True):
         stage.process(fr.seq, {"frame": m.Frame.from_core(fr), "label": m.Label.from_core(lb)})
     s = labels[half - 1].seq
@@ -148,3 +148,54 @@ def test_bad_image_falls_back_to_the_unoptimized_chain_with_a_reason(world) -> N
     # no image at all, or no frames: no job (nothing to publish)
     res = run_job(Job(Trigger(k, 1, "image"), w.frames[:k], labels[:k], np.zeros((0, 2)), None, None))
     assert res.reason and res.config.method == "odometry"
+
+
+def test_loops_wait_for_their_frame_and_for_an_image_and_images_are_deduplicated(world) -> None:
+    from schemas import messages as m
+    from schemas.keys import Keys
+    from services.lcai import LcaiStage
+    from services.settings import ServiceSettings
+
+    class FakeWorker:
+        def __init__(self) -> None:
+            self.triggers: list[Trigger] = []
+
+        def submit(self, t: Trigger) -> None:
+            self.triggers.append(t)
+
+    w, labels = world
+    stage = LcaiStage(ServiceSettings(), Keys())
+    stage.worker = fake = FakeWorker()  # type: ignore[assignment]
+
+    def feed(a: int, b: int) -> None:
+        for fr, lb in zip(w.frames[a:b], labels[a:b], strict=True):
+            stage.process(fr.seq, {"frame": m.Frame.from_core(fr), "label": m.Label.from_core(lb)})
+
+    def loop(seq: int, kind: str = "confirmed", other: str = "") -> m.LoopEvent:
+        return m.LoopEvent(
+            vehicle="ugv1",
+            seq=seq,
+            kind=kind,
+            query_node=0,
+            matched_node=0,
+            matched_submap=0,
+            confidence=0.9,
+            matched_vehicle=other,
+        )
+
+    feed(0, 20)
+    stage.on_side("loop", loop(10))  # no image yet: nothing runs, the image's trigger will include it
+    assert fake.triggers == []
+    image = m.GeoImage.from_core(w.image, vehicle="uav1")
+    stage.on_side("image", image)
+    stage.on_side("image", image)  # the same image again (cache + live): ignored
+    assert fake.triggers == [Trigger(19, 1, "image")]
+    stage.on_side("loop", loop(30))  # ahead of the frames: waits for frame 30
+    stage.on_side("loop", loop(30))  # duplicate (history + live)
+    stage.on_side("loop", loop(31, kind="opened"))
+    stage.on_side("loop", loop(32, other="ugv2"))  # another vehicle's map: not ours to close
+    feed(20, 30)
+    assert fake.triggers == [Trigger(19, 1, "image")]
+    feed(30, 31)
+    assert fake.triggers == [Trigger(19, 1, "image"), Trigger(30, 1, "loop")]
+    assert [s for s, _ in stage.loops] == [10, 30] and stage.counts["loops_ignored"] == 1
