@@ -282,3 +282,25 @@ def test_crossloc_and_fleet_map_commands_teach_and_refuse_bad_settings() -> None
         main(vehicle="ugv2", peer="ugv2")
     with pytest.raises(ConfigError, match="HIERMAP_PEER"):
         main(vehicle="ugv2", peer="ugv 1")
+
+
+def test_both_vehicles_register_to_the_image_into_one_merged_map(fleet, recording) -> None:
+    from hiermap.fleet.merged import register_fleet
+    from hiermap.lcai.config import LcaiConfig
+    from schemas.recording import read_images
+
+    fa, fb, _, _ = fleet
+    image = read_images(recording)[-1]
+    out = register_fleet({"ugv1": fa, "ugv2": fb}, image, LcaiConfig(population=20, generations=15),
+                         min_submap_m=30.0)
+    merged = out["merged"]
+    assert merged["common_frame"] and set(merged["vehicles"]) == {"ugv1", "ugv2"}
+    assert merged["n_submaps"] == sum(v["n_submaps"] for v in out["vehicles"].values()) >= 4
+    assert all(r["vehicle"] in ("ugv1", "ugv2") for r in merged["submaps"])
+    # every origin lies on the image (its world frame), within a few metres of the truth
+    h, w = image.pixels.shape[:2]
+    xy = np.array([r["pose"][:2] for r in merged["submaps"]])
+    x0, y0 = image.origin_xy_m
+    assert ((xy[:, 0] >= x0) & (xy[:, 0] <= x0 + w * image.m_per_px)).all()
+    assert ((xy[:, 1] <= y0) & (xy[:, 1] >= y0 - h * image.m_per_px)).all()
+    assert np.isfinite(out["rms_fleet_lcai_m"]) and out["rms_fleet_lcai_m"] < 10.0
