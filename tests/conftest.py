@@ -9,6 +9,7 @@ offline reference outputs computed in a process with the services' BLAS threadin
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -17,6 +18,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
+# One BLAS thread, as the CLI and the services use (services/cli/__init__.py): in-process
+# run_batch is ~30x slower with a thread pool on the shared cores, and a different thread count
+# may round differently from the child processes the tests compare against. Nothing above loads
+# numpy, so this takes effect for every test module.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 REPO = Path(__file__).resolve().parents[1]
 RECORDINGS = REPO / "recordings"
