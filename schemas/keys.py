@@ -47,6 +47,8 @@ KEY_TABLE: dict[str, type[WireMessage]] = {
     "diag": Diagnostics,
     "query/node": NodeQueryReply,
     "query/map": SubmapConfiguration,
+    "cross/*/belief": Belief,  # the vehicle's place in peer `*`'s map (fleet crossloc stage)
+    "cross/*/query/node": NodeQueryReply,
 }
 """Per-vehicle key suffix (after `<prefix>/<vehicle>/`) -> message class."""
 UAV_IMAGE_SUFFIX = "image"  # after `<prefix>/uav/<uav>/`

@@ -80,3 +80,11 @@ def test_key_table_maps_keys_to_classes() -> None:
         message_class_for_key("hiermap/ugv1/teleport")
     with pytest.raises(MessageError, match="not under the prefix"):
         message_class_for_key("other/ugv1/frame")
+
+
+def test_cross_vehicle_keys_are_typed_for_the_recorder() -> None:
+    from schemas.keys import message_class_for_key
+    from schemas.messages import Belief, NodeQueryReply
+
+    assert message_class_for_key("hiermap/ugv2/cross/ugv1/belief") is Belief
+    assert message_class_for_key("hiermap/ugv2/cross/ugv1/query/node") is NodeQueryReply
