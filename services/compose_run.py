@@ -201,7 +201,10 @@ class ScenarioWatcher:
         self.config_path = zenoh_config_path
         self.prefix = prefix
         self.last_frame: dict[str, int] = {}  # vehicle -> last frame seq, once its ingest is done
+        self.published: dict[str, int] = {}  # vehicle -> frames its ingest published
         self.beliefs: dict[str, int] = {}
+        self.belief_seqs: dict[str, set[int]] = {}
+        self.journaled: dict[str, tuple[int, int]] = {}  # vehicle -> recorder's (frames, beliefs)
         self.undecodable = 0
         self._session: Any = None
         self._lock = threading.Lock()
@@ -218,8 +221,12 @@ class ScenarioWatcher:
         with self._lock:
             if str(sample.key_expr).endswith("/belief"):
                 self.beliefs[vehicle] = max(int(msg.seq), self.beliefs.get(vehicle, -1))
+                self.belief_seqs.setdefault(vehicle, set()).add(int(msg.seq))
             elif getattr(msg, "service", None) == "ingest" and msg.counters.get("done") == 1:
                 self.last_frame[vehicle] = int(msg.counters["last_frame_seq"])
+                self.published[vehicle] = int(msg.counters.get("published_frames", 0))
+            elif getattr(msg, "service", None) == "recorder":
+                self.journaled[vehicle] = (msg.counters.get("n_frame", 0), msg.counters.get("n_belief", 0))
 
     def open(self, deadline_s: float, gave_up: Any = None) -> None:
         """Open the session, retrying until the router accepts, `deadline_s` (monotonic) passes or
@@ -241,10 +248,19 @@ class ScenarioWatcher:
         for suffix in ("diag", "belief"):
             self._session.declare_subscriber(f"{self.prefix}/*/{suffix}", self._on_sample)
 
-    def done(self, vehicles: list[str]) -> bool:
+    def done(self, vehicles: list[str], recorded: list[str] | tuple[str, ...] = ()) -> bool:
+        """Every vehicle's replay is done and its last belief seen; for the vehicles in `recorded`
+        (those with a recorder) the recorder's diag also says it journaled every published frame and
+        every belief this observer saw, so stopping now loses nothing from the journals."""
         with self._lock:
-            return all(
+            replayed = all(
                 v in self.last_frame and self.beliefs.get(v, -1) >= self.last_frame[v] for v in vehicles
+            )
+            return replayed and all(
+                v in self.journaled
+                and self.journaled[v][0] >= self.published.get(v, 0)
+                and self.journaled[v][1] >= len(self.belief_seqs.get(v, ()))
+                for v in recorded
             )
 
     def summary(self) -> str:

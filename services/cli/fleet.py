@@ -110,9 +110,12 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                     raise ComposeRunError(f"{exc}; router log:\n{supervisor.log_tail(name)}") from None
 
         vehicles = sorted(v for v in ingests.values() if v)
+        recorded = sorted(
+            v for p in plans if p.argv[3:5] == ["service", "recorder"] if (v := _vehicle_of(p.argv, p.env))
+        )
 
         def complete() -> bool:  # ingest keeps serving its history after the replay: it never exits
-            return watcher is not None and watcher.done(vehicles)
+            return watcher is not None and watcher.done(vehicles, recorded)
 
         supervisor = Supervisor(
             plans, base / "logs", timeout_s=timeout, exit_code_from=exit_code_from, on_started=started
