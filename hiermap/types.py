@@ -115,9 +115,11 @@ class NodeProb:
 class Belief:
     """Per-frame output of the topological Bayes filter (§3.5).
 
-    node_id: MAP node over T^0..T^Nt; while in T^0 ("not in the mapped part") it is the node being
-    built now and `relocalized` is False. prob: posterior of that MAP state. topk: best mapped
-    alternatives. hypothesis: "none" | "open" | "confirmed" | "rejected".
+    node_id: the best *mapped* node when `relocalized` (there are candidates outside the exclusion
+    window and the confidence passes the filter's gate), else the node being built now; p_unmapped
+    is the posterior of T^0 ("not in the mapped part"). prob: posterior of node_id. topk: best
+    mapped alternatives. confidence: the score precision-recall sweeps threshold (defined on every
+    frame). hypothesis: "none" | "open" | "confirmed" | "rejected".
     """
 
     seq: int
