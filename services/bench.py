@@ -11,6 +11,7 @@ offline runner on the same recording in the same run.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -118,3 +119,71 @@ def run_bench(
     row(f"latency p99 ms at {hz:g} Hz", lat["latency_p99_ms"], TARGETS["latency_p99_ms"], False, "{:.2f}")
     console.print(table)
     return result
+
+
+def fleet_load(
+    recording: str, vehicles: list[str], limit: int | None = None, timeout_s: float = 900.0
+) -> dict:
+    """`hiermap bench fleet`: every vehicle replays `recording` at `--rate max` at once through its
+    own stages on one router; per vehicle frames/s and lost frames (published by ingest but with no
+    belief from bayes, after the replay's end and a settling deadline), plus the aggregate rate."""
+    with start_system(vehicles) as system:
+        args = ["--replay", recording, "--wait-for", ",".join(PIPELINE), "--rate", "max"]
+        args += ["--limit", str(limit)] if limit else []
+        t0 = time.monotonic()
+        for v in vehicles:
+            system.start_service("ingest", v, args)
+        obs = system.observer
+
+        def all_done() -> bool:
+            return all(obs.counter(f"{v}/ingest", "done", 0) == 1 for v in vehicles)
+
+        obs.wait_for(all_done, timeout_s, "every ingest done", system.group.check)
+        wall_s = time.monotonic() - t0
+
+        def settled() -> bool:  # the bayes diag (periodic) has caught up with every published frame
+            return all(
+                obs.counter(f"{v}/bayes", "processed", 0) >= obs.counter(f"{v}/ingest", "published_frames", 0)
+                for v in vehicles
+            )
+
+        with contextlib.suppress(Exception):  # not settled in time: reported below as lost frames
+            obs.wait_for(settled, 30.0, "bayes diag caught up", system.group.check)
+        per: dict[str, dict[str, float]] = {}
+        for v in vehicles:
+            published = obs.counter(f"{v}/ingest", "published_frames", 0)
+            beliefs = obs.counter(f"{v}/bayes", "processed", 0)
+            replay_s = obs.counter(f"{v}/ingest", "replay_ms", 0) / 1e3
+            per[v] = {
+                "frames": obs.counter(f"{v}/ingest", "frames", 0),
+                "published": published,
+                "beliefs": beliefs,
+                "lost": max(published - beliefs, 0),
+                "replay_s": replay_s,
+                "fps": published / replay_s if replay_s else 0.0,
+            }
+    total = sum(p["published"] for p in per.values())
+    return {
+        "recording": recording,
+        "vehicles": per,
+        "aggregate_fps": total / max(max(p["replay_s"] for p in per.values()), 1e-9),
+        "wall_s": wall_s,
+        "lost": sum(p["lost"] for p in per.values()),
+    }
+
+
+def print_fleet_load(result: dict, as_json: bool = False) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    if as_json:
+        print(json.dumps(result, indent=1))
+        return
+    table = Table(title=f"hiermap bench fleet — {result['recording']}, all vehicles at --rate max")
+    for col in ("vehicle", "frames published", "beliefs", "lost", "replay s", "frames/s"):
+        table.add_column(col, justify="right")
+    for v, p in result["vehicles"].items():
+        table.add_row(v, str(p["published"]), str(p["beliefs"]), str(p["lost"]), f"{p['replay_s']:.2f}",
+                      f"{p['fps']:.0f}")
+    table.add_row("all", "", "", str(result["lost"]), "", f"{result['aggregate_fps']:.0f}")
+    Console().print(table)

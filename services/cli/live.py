@@ -203,3 +203,27 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         from services.bench import run_bench
 
         run_bench(recording, hz=hz, latency_frames=latency_frames, limit=limit, as_json=as_json)
+
+    @bench.command("fleet")
+    def bench_fleet(
+        recording: str = typer.Argument("recordings/intel.mcap", help="Recording every vehicle replays."),
+        vehicles: str = typer.Option("ugv1,ugv2", help="Comma-separated vehicle names (one pipeline each)."),
+        limit: int | None = typer.Option(None, help="Frames per vehicle (default: all)."),
+        as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    ) -> None:
+        """Load test: several UGVs replay at --rate max at the same time through one router, each
+        with its own stages; prints frames/s per vehicle and in all, and lost frames (published by
+        ingest without a belief from bayes), which must be 0.
+
+        Example: hiermap bench fleet recordings/intel.mcap --vehicles ugv1,ugv2
+        """
+        from hiermap.errors import InputError
+        from services.bench import fleet_load, print_fleet_load
+
+        names = [v.strip() for v in vehicles.split(",") if v.strip()]
+        if not names:
+            raise InputError(f"--vehicles {vehicles!r}: give at least one name, e.g. ugv1,ugv2")
+        result = fleet_load(recording, names, limit)
+        print_fleet_load(result, as_json)
+        if result["lost"]:
+            raise typer.Exit(1)
