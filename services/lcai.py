@@ -6,14 +6,15 @@ Inputs `<p>/<v>/frame` + `<p>/<v>/label` (joined on seq); side inputs: the UAV i
 At every submap shift it publishes the unoptimized chain on `<p>/<v>/map/config` (method "odometry"):
 origins L̄(s) = dead-reckoned pose at each submap's first frame (anchored at the first frame's
 gt_pose when the frame carries one, like GPS at the start; else at 0), x̄_s = ⊖L̄(s−1) ⊕ L̄(s), P_s of
-§4.5.3. Each confirmed own loop event and each new image is a trigger (`services.lcai_worker`): a
-worker thread optimizes the chain of exactly the frames up to the trigger's seq, coalescing triggers
-that arrive meanwhile; the main loop publishes the result (method "lcai", energy, version + 1) on
-`map/config` at seq = the trigger's seq, preceded by the submap clouds on `map/cloud/<id>` (same
-version). Bad input (`LcaiError`) publishes the unoptimized chain of the trigger's state and counts
-`lcai_fallbacks`. Queryable `<p>/<v>/query/map` answers the latest optimized configuration (else the
-latest chain; `?method=odometry` for the latest chain), with a JSON attachment naming version,
-seq, trigger cause, image version and the last fallback reason.
+§4.5.3. Each confirmed own loop event and each new image is a trigger (`services.lcai_worker`):
+a worker (a thread + one child process) optimizes the chain of exactly the frames up to the
+trigger's seq, coalescing triggers that arrive meanwhile. The main loop publishes the result
+(method "lcai", energy, version + 1) on `map/config` at seq = the trigger's seq, preceded by the
+submap clouds on `map/cloud/<id>` (same version). Bad input (`LcaiError`) publishes the
+unoptimized chain of the trigger's state and counts `lcai_fallbacks`. Queryable
+`<p>/<v>/query/map` answers the latest optimized configuration (else the latest chain;
+`?method=odometry` for the latest chain), with a JSON attachment naming version, seq, trigger
+cause, image version and the last fallback reason.
 """
 
 from __future__ import annotations
@@ -36,12 +37,13 @@ from schemas import messages as m
 from services import wire
 from services.common import VehicleGuard
 from services.journal import Output, query_params
-from services.lcai_worker import Job, JobResult, LcaiWorker, Trigger, run_job
+from services.lcai_worker import Job, JobResult, LcaiWorker, ProcessRunner, Trigger, run_job
 from services.settings import ServiceSettings
 from services.stage import Input, StageLogic, StageRuntime
 
 log = logging.getLogger(__name__)
 CONFIG_ENV = "HIERMAP_LCAI_CONFIG"  # optional JSON/YAML: {"configuration": {...}, "lcai": {...}}
+WORKER_ENV = "HIERMAP_LCAI_WORKER"  # "process" (default: a spawned child) or "thread"
 
 
 def load_lcai_configs(path: str | None) -> tuple[Any, Any]:
@@ -271,7 +273,11 @@ class LcaiStage(StageLogic):
     def setup(self, runtime: StageRuntime) -> None:
         assert runtime.session is not None
         s = runtime.session
-        self.worker = LcaiWorker(self.make_job, lambda job: run_job(job, self.cfg, self.lcai_cfg))
+        if os.environ.get(WORKER_ENV, "process") == "thread":
+            run: Any = lambda job: run_job(job, self.cfg, self.lcai_cfg)  # noqa: E731
+        else:
+            run = ProcessRunner(self.cfg, self.lcai_cfg)
+        self.worker = LcaiWorker(self.make_job, run)
         self._q = s.declare_queryable(self.keys.query_map, self._on_map_query, complete=True)
         for reply in s.get(self.keys.all_uav_images, timeout=2.0):  # the UAV's cached image, if any
             if reply.ok is not None:

@@ -16,7 +16,9 @@ last run's (the published optimum never moves back in time).
 `run_job` is a pure function of a `Job` (seeded GA: same job → same bytes): `build_configuration`
 → `with_loops` → `optimize`. Bad input (`HiermapError`, e.g. `LcaiError`: no coverage, blank image)
 gives the unoptimized chain with `reason` set, never a NaN and never an exception.
-`LcaiWorker` runs jobs on one daemon thread and hands results back through a queue, which the
+`LcaiWorker` takes triggers on one daemon thread, builds each job there and runs it through
+`ProcessRunner` (one spawned child process, so the optimizer shares no GIL with the service's
+main loop; `run_job` in-thread is the alternative), and hands results back through a queue that the
 service's main loop drains (all publishing stays on the main thread, in order).
 """
 
@@ -162,6 +164,65 @@ def run_job(job: Job, conf_cfg: Any = None, lcai_cfg: Any = None) -> JobResult:
     return JobResult(job.trigger, final, clouds, "", time.perf_counter() - t0, n_loops, extra)
 
 
+def _watch_parent(parent_pid: int) -> None:
+    """In the child: exit as soon as the service process is gone (e.g. kill -9), no orphans."""
+    import os
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.5)  # polling the parent's liveness, not synchronization
+        os._exit(0)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def _warm_up() -> int:
+    """Import the optimizer in a fresh worker process (so the first trigger does not pay for it)."""
+    import hiermap.lcai.optimize  # noqa: F401
+
+    return 0
+
+
+class ProcessRunner:
+    """Runs `run_job` in one spawned child process (no GIL shared with the service's main loop).
+
+    A child that dies (killed, out of memory) breaks the pool: the job raises, and the next job gets
+    a fresh pool. The child inherits niceness and the one-thread BLAS environment of the service.
+    """
+
+    def __init__(self, conf_cfg: Any = None, lcai_cfg: Any = None) -> None:
+        self.conf_cfg, self.lcai_cfg = conf_cfg, lcai_cfg
+        self._pool = self._new_pool()
+
+    @staticmethod
+    def _new_pool() -> Any:
+        import multiprocessing
+        import os
+        from concurrent.futures import ProcessPoolExecutor
+
+        pool = ProcessPoolExecutor(
+            max_workers=1,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_watch_parent,
+            initargs=(os.getpid(),),
+        )
+        pool.submit(_warm_up)
+        return pool
+
+    def __call__(self, job: Job) -> JobResult:
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            return self._pool.submit(run_job, job, self.conf_cfg, self.lcai_cfg).result()
+        except BrokenProcessPool:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = self._new_pool()
+            raise
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
 class LcaiWorker:
     """One daemon thread: take a coalesced trigger, build its job (`make_job`), run it, queue the result."""
 
@@ -200,4 +261,7 @@ class LcaiWorker:
 
     def close(self, timeout_s: float = 1.0) -> None:
         self._stop.set()
+        closer = getattr(self._run, "close", None)
+        if closer is not None:
+            closer()
         self._thread.join(timeout_s)  # a long optimization is abandoned (daemon thread)

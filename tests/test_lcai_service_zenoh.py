@@ -129,7 +129,9 @@ def test_confirmed_loop_gives_an_optimized_map_better_than_odometry(tmp_path, bl
         answered, info = query_map(s)
         with cond:
             newest_lcai = max(c.version for c, _ in got if c.method == "lcai")
-        diag_lcai = obs.diag["ugv1/lcai"].counters
+        d = obs.diag["ugv1/lcai"]
+        diag_lcai = d.counters
+        hot = f"lcai frame latency p50 {d.latency_p50_ms:.2f} ms, p99 {d.latency_p99_ms:.2f} ms"
         # a blank image: LcaiError -> the unoptimized chain of the trigger's state, the reason, no crash
         system.group.start(
             "uav2",
@@ -203,4 +205,6 @@ def test_confirmed_loop_gives_an_optimized_map_better_than_odometry(tmp_path, bl
     assert len(dist["belief"]) == LIMIT
     assert diff_outputs(ref, dist) == []
     lag = time.monotonic() - t_beliefs
+    c = diag_lcai
     print(f"lcai rms {e_lcai:.2f} m vs odometry {e_odo:.2f} m; optimum {lag:.1f} s after the last belief")
+    print(f"{hot}; runs {c['lcai_runs']}, coalesced {c['lcai_coalesced']}, last {c['lcai_last_ms']} ms")
