@@ -176,13 +176,6 @@ def _watch_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def _warm_up() -> int:
-    """Import the optimizer in a fresh worker process (so the first trigger does not pay for it)."""
-    import hiermap.lcai.optimize  # noqa: F401
-
-    return 0
-
-
 class ProcessRunner:
     """Runs `run_job` in one spawned child process (no GIL shared with the service's main loop).
 
@@ -192,7 +185,7 @@ class ProcessRunner:
 
     def __init__(self, conf_cfg: Any = None, lcai_cfg: Any = None) -> None:
         self.conf_cfg, self.lcai_cfg = conf_cfg, lcai_cfg
-        self._pool = self._new_pool()
+        self._pool: Any = None  # spawned at the first job: a service that never gets an image has no child
 
     @staticmethod
     def _new_pool() -> Any:
@@ -206,21 +199,23 @@ class ProcessRunner:
             initializer=_watch_parent,
             initargs=(os.getpid(),),
         )
-        pool.submit(_warm_up)
         return pool
 
     def __call__(self, job: Job) -> JobResult:
         from concurrent.futures.process import BrokenProcessPool
 
+        if self._pool is None:
+            self._pool = self._new_pool()
         try:
             return self._pool.submit(run_job, job, self.conf_cfg, self.lcai_cfg).result()
         except BrokenProcessPool:
             self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = self._new_pool()
+            self._pool = None  # the next job gets a fresh child
             raise
 
     def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
 
 
 class LcaiWorker:

@@ -123,6 +123,15 @@ def test_the_job_of_a_trigger_holds_exactly_the_state_up_to_its_seq(world) -> No
     a, b = run_job(job_now, lcai_cfg=quick), run_job(job_later, lcai_cfg=quick)
     assert a.reason == "" and a.config.method == "lcai"
     assert np.array_equal(a.config.poses, b.config.poses) and a.config.energy == b.config.energy
+    # ... and in the service's child process (spawned, one-thread BLAS as the service)
+    from services.lcai_worker import ProcessRunner
+
+    runner = ProcessRunner(lcai_cfg=quick)
+    try:
+        c = runner(job_later)
+    finally:
+        runner.close()
+    assert np.array_equal(a.config.poses, c.config.poses) and a.config.energy == c.config.energy
 
 
 def test_bad_image_falls_back_to_the_unoptimized_chain_with_a_reason(world) -> None:
