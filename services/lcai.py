@@ -79,8 +79,7 @@ class LcaiStage(StageLogic):
         self.latest: Any = None  # newest configuration published (any method)
         self.latest_chain: Any = None  # newest unoptimized chain (process)
         self.start_pose: np.ndarray | None = None
-        self.latest_lcai: Any = None  # newest optimized one
-        self.latest_info: dict[str, Any] = {}
+        self.latest_lcai: tuple[Any, dict[str, Any]] | None = None  # newest optimized one + its info
         self.last_reason = ""
         # trigger state (appended on the main thread, read by the worker under the lock)
         self._lock = threading.Lock()
@@ -250,10 +249,6 @@ class LcaiStage(StageLogic):
             )
             out.put(journal_seq, *wire.encode(cmsg))
         msg = m.SubmapConfiguration.from_core(conf, vehicle=self.vehicle, seq=seq)
-        runtime.outputs["config"].put(journal_seq, *wire.encode(msg))
-        self._config_seq = journal_seq
-        self.counts["published"] += 1
-        self.latest = msg
         info = {
             "version": self.version,
             "seq": seq,
@@ -264,9 +259,12 @@ class LcaiStage(StageLogic):
             "seconds": round(res.seconds, 3),
             "reason": res.reason,
         }
-        if not res.reason:
-            self.latest_lcai = msg
-            self.latest_info = info
+        self.latest = msg
+        if not res.reason:  # answerable before it is published: a subscriber may query at once
+            self.latest_lcai = (msg, info)  # one reference: the query thread never sees a torn pair
+        runtime.outputs["config"].put(journal_seq, *wire.encode(msg))
+        self._config_seq = journal_seq
+        self.counts["published"] += 1
         log.info("%s/lcai: published %s", self.vehicle, json.dumps(info))
 
     # ---- runtime hooks ---------------------------------------------------------------------------------
@@ -300,8 +298,8 @@ class LcaiStage(StageLogic):
                 "busy": int(not w.idle) if w else 0,
                 "errors": self.worker.errors if self.worker else 0,
                 "last_ms": self.last_ms,
-                "last_version": int(self.latest_info.get("version", -1)),
-                "last_seq": int(self.latest_info.get("seq", -1)),
+                "last_version": int(self.latest_lcai[1]["version"]) if self.latest_lcai else -1,
+                "last_seq": int(self.latest_lcai[1]["seq"]) if self.latest_lcai else -1,
             },
         )
 
@@ -311,13 +309,15 @@ class LcaiStage(StageLogic):
 
     def _on_map_query(self, query: zenoh.Query) -> None:
         want_chain = query_params(query).get("method") == "odometry"
-        msg = self.latest_chain if want_chain or self.latest_lcai is None else self.latest_lcai
+        lcai, chain = self.latest_lcai, self.latest_chain
+        if want_chain or lcai is None:
+            msg, info = chain, None
+        else:
+            msg, info = lcai
         if msg is None:
             query.reply_err(f"{self.vehicle}: no submap yet")
             return
-        info = {"version": int(msg.version), "seq": int(msg.seq), "method": msg.method}
-        if msg is self.latest_lcai:
-            info = dict(self.latest_info)
+        info = dict(info or {"version": int(msg.version), "seq": int(msg.seq), "method": msg.method})
         info["last_reason"] = self.last_reason
         payload, encoding = wire.encode(msg)
         query.reply(self.keys.query_map, payload, encoding=encoding, attachment=json.dumps(info).encode())

@@ -129,6 +129,15 @@ def test_confirmed_loop_gives_an_optimized_map_better_than_odometry(tmp_path, bl
         answered, info = query_map(s)
         with cond:
             newest_lcai = max(c.version for c, _ in got if c.method == "lcai")
+        obs.wait_for(  # diag comes every 0.5 s: wait for one that counts the published results
+            lambda: (
+                obs.counter("ugv1/lcai", "lcai_published", 0) >= 1
+                and obs.counter("ugv1/lcai", "last_seq") == LIMIT - 1
+            ),
+            30,
+            "lcai diag after the optimum, every frame consumed",
+            system.group.check,
+        )
         d = obs.diag["ugv1/lcai"]
         diag_lcai = d.counters
         hot = f"lcai frame latency p50 {d.latency_p50_ms:.2f} ms, p99 {d.latency_p99_ms:.2f} ms"
