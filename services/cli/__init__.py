@@ -49,7 +49,9 @@ app.add_typer(bench_app, name="bench")
 
 # Modules under services/cli/ that contribute commands; each has
 # `register(app: typer.Typer, bench: typer.Typer)` and adds its commands (and `bench` subcommands).
-_COMMAND_MODULES = ("recording", "importers", "sim", "method", "evaluation", "live", "lcai", "fleet", "collab")
+_COMMAND_MODULES = (
+    "recording", "importers", "sim", "method", "evaluation", "live", "lcai", "fleet", "collab",
+)
 
 
 def _version_callback(value: bool) -> None:
