@@ -2,7 +2,8 @@
 `hiermap service <name>`: settings from env + CLI, keys, stage, runtime, signals, run.
 
 Pipeline stages (one process each, per vehicle): ingest → segmentation → eigenspace → bayes, plus
-lcai (submap configuration), recorder (MCAP journal + history queries) and uav (aerial image).
+lcai (submap configuration), recorder (MCAP journal + history queries), uav (aerial image) and
+crossloc (fleet: relocalization in another vehicle's published map).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ SERVICES: dict[str, tuple[str, str, str | None]] = {
     "lcai": ("services.lcai", "LcaiStage", None),
     "recorder": ("services.recorder", "RecorderStage", "RecorderSettings"),
     "uav": ("services.uav", "UavStage", "UavSettings"),
+    "crossloc": ("services.crossloc", "CrossLocStage", "CrossLocSettings"),  # fleet: in a peer's map
 }
 # Services off the frame → belief path yield the CPU to it (2 shared cores): lower priority.
 DEFAULT_NICE = {"recorder": 5, "lcai": 5, "uav": 5}

@@ -151,32 +151,6 @@ class CrossLocStage(StageLogic):
         query.reply(cross_key(self.keys, self.peer, "query/node"), payload, encoding=encoding)
 
 
-def main(**overrides: Any) -> None:
-    """Body of `hiermap crossloc` (same steps as `services.catalog.run_service`)."""
-    import faulthandler
-    import os
-    import signal
-
-    from hiermap.errors import InputError
-    from schemas.errors import MessageError
-    from schemas.keys import Keys
-    from services.settings import load_settings
-    from services.stage import StageRuntime
-
-    settings = load_settings(CrossLocSettings, **overrides)
-    try:
-        keys = Keys(settings.prefix, settings.vehicle)
-    except MessageError as exc:
-        raise InputError(str(exc)) from None
-    stage = CrossLocStage(settings, keys)  # bad settings fail here, before any process-wide change
-    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 <pid>`: stacks into the log
-    if settings.nice:
-        os.nice(settings.nice)
-    runtime = StageRuntime(stage, settings, keys)
-    runtime.install_signal_handlers()
-    runtime.run()
-
-
 def fleet_map(prefix: str, connect: str, timeout_s: float = 5.0) -> dict[str, Any]:
     """Ask every vehicle's query/node, query/map and cross/*/query/node; merge (see hiermap.fleet.merged)."""
     from hiermap.fleet.merged import merge_configurations

@@ -188,13 +188,12 @@ def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tm
     """UGV 1's stages map its run; crossloc of UGV 2 joins late (catches UGV 1's map up from the
     producers' history), then UGV 2 drives: its cross beliefs and cross loop events (on ugv2/loop,
     naming ugv1) equal the offline localizer's against UGV 1's final map."""
-    import os
     import threading
     import time
 
     from schemas import messages as m
     from services import wire
-    from services.launcher import Child, child_env, start_system
+    from services.launcher import start_system
 
     fa, fb, oa, ob = fleet
     ref = run_cross(oa, fa, ob, fb, "ugv1")
@@ -226,14 +225,7 @@ def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tm
         system.start_service("ingest", "ugv1", ["--replay", str(recording), "--rate", "max"])
         obs.wait_for(lambda: obs.counter("ugv1/eigenspace", "last_seq") >= fa[-1].seq, 120, "ugv1 mapped",
                      check)
-        log_path = tmp_path / "logs" / "ugv2_crossloc.log"
-        with open(log_path, "wb") as fh:
-            proc = subprocess.Popen(
-                [sys.executable, "-c", "from services.crossloc import main; "
-                 f"main(vehicle='ugv2', peer='ugv1', connect={system.endpoint!r})"],
-                stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
-                env={**child_env(), "HIERMAP_PARENT_PID": str(os.getpid())})
-        system.group.children.append(Child("ugv2/crossloc", proc, log_path))
+        system.start_service("crossloc", "ugv2", ["--peer", "ugv1"])  # `hiermap service crossloc`
         obs.wait_alive({"ugv2/crossloc"}, 120, check)
         system.start_service("ingest", "ugv2", ["--replay", str(recording), "--rate", "max"])
         wait(lambda: len(got["belief"]) >= len(fb), 120, "cross beliefs of every ugv2 frame", check)
@@ -269,8 +261,11 @@ def test_crossloc_and_fleet_map_commands_teach_and_refuse_bad_settings() -> None
     from typer.testing import CliRunner
 
     from hiermap.errors import ConfigError
+    from services.catalog import run_service
     from services.cli import collab
-    from services.crossloc import main
+
+    def main(**settings: str) -> None:
+        run_service("crossloc", **settings)
 
     app = typer.Typer()
     collab.register(app, typer.Typer())

@@ -161,10 +161,12 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         pipeline_config: str | None = typer.Option(None, help="PipelineConfig YAML/JSON (preprocessing)."),
         crossloc_config: str | None = typer.Option(None, help="CrossLocConfig YAML/JSON."),
     ) -> None:
-        from services.crossloc import main
+        from services.catalog import run_service
 
-        main(vehicle=vehicle, peer=peer, prefix=prefix, connect=connect, zenoh_config=zenoh_config,
-             pipeline_config=pipeline_config, crossloc_config=crossloc_config)
+        run_service(
+            "crossloc", vehicle=vehicle, peer=peer, prefix=prefix, connect=connect, zenoh_config=zenoh_config,
+            pipeline_config=pipeline_config, crossloc_config=crossloc_config,
+        )
 
     @app.command("fleet-map", help=MAP_HELP)
     def fleet_map(

@@ -28,7 +28,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     @app.command("service")
     def service(
         name: str = typer.Argument(
-            ..., help="ingest | segmentation | eigenspace | bayes | lcai | recorder | uav"
+            ..., help="ingest | segmentation | eigenspace | bayes | lcai | recorder | uav | crossloc"
         ),
         vehicle: str | None = typer.Option(None, help="Vehicle name (env HIERMAP_VEHICLE, default ugv1)."),
         prefix: str | None = typer.Option(None, help="Key prefix (env HIERMAP_PREFIX, default hiermap)."),
@@ -48,6 +48,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         origin_x: float | None = typer.Option(None, help="[uav] world x of the top-left pixel (m)."),
         origin_y: float | None = typer.Option(None, help="[uav] world y of the top-left pixel (m)."),
         m_per_px: float | None = typer.Option(None, help="[uav] metres per pixel."),
+        peer: str | None = typer.Option(None, help="[crossloc] vehicle whose published map to use."),
+        crossloc_config: str | None = typer.Option(None, help="[crossloc] CrossLocConfig YAML/JSON."),
     ) -> None:
         """Run one stage as its own process until SIGINT/SIGTERM.
 
@@ -71,6 +73,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             "origin_x": origin_x,
             "origin_y": origin_y,
             "m_per_px": m_per_px,
+            "peer": peer,
+            "crossloc_config": crossloc_config,
         }
         run_service(
             name,
