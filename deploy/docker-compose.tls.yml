@@ -80,6 +80,12 @@ services:
       HIERMAP_CONNECT: tls/router:7447
     volumes: *certs
 
+  ugv2-crossloc:
+    environment:
+      ZENOH_CONFIG: /etc/zenoh/tls/ugv2.json5
+      HIERMAP_CONNECT: tls/router:7447
+    volumes: *certs
+
   ugv2-recorder:
     environment:
       ZENOH_CONFIG: /etc/zenoh/tls/ugv2.json5

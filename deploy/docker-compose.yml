@@ -168,6 +168,14 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv2", "--service", "lcai"]
+  ugv2-crossloc:  # fleet: relocalize UGV 2 in UGV 1's published map (cross loop events on ugv2/loop)
+    <<: *service
+    command: ["service", "crossloc", "--vehicle", "ugv2", "--peer", "ugv1"]
+    environment: *ugv2
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv2", "--service", "crossloc"]
   ugv2-recorder:
     <<: *service
     command: ["service", "recorder", "--vehicle", "ugv2", "--output", "/var/lib/hiermap/ugv2.mcap"]

@@ -1,5 +1,5 @@
 """`hiermap compose-run deploy/docker-compose.yml` end to end: the deployed fleet (router with the
-deployed auth + ACL, UAV, two UGVs with five stages and a recorder each) as 14 local processes.
+deployed auth + ACL, UAV, two UGVs with five stages and a recorder each, and UGV 2's crossloc) as 15 local processes.
 
 The replay is cut to the first 40 frames with HIERMAP_LIMIT (an ingest setting from the
 environment, which compose-run passes through to every process). Completion is compose-run's own
@@ -58,7 +58,7 @@ def test_deployed_fleet_runs_to_completion_as_local_processes(tmp_path: Path) ->
         assert int(seen[vehicle]) == FRAMES - 1  # jungle.mcap's seqs start at 0
     # every process was stopped: nothing of this run is left listening or running
     logs = sorted(p.name for p in (tmp_path / "logs").iterdir())
-    assert len(logs) == 14 and "router.log" in logs
+    assert len(logs) == 15 and "router.log" in logs
     assert not re.search(r"exit None", out.stdout)
     leftovers = []
     for proc in Path("/proc").iterdir():
