@@ -274,6 +274,10 @@ class System:
         self.args[f"{vehicle}/{name}"] = list(extra or [])
         return child
 
+    def start_uav(self, recording: str, uav: str = "uav1") -> Child:
+        """The UAV image provider, publishing the GeoImage of `recording` (cached for late joiners)."""
+        return self.group.start("uav", self.service_args("uav", uav, ["--recording", str(recording)]))
+
     def kill(self, name: str, deadline_s: float = 10.0) -> None:
         """SIGKILL one service ("ugv1/bayes") and wait until its liveliness token is gone."""
         child = self.children.pop(name)

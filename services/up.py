@@ -77,21 +77,7 @@ def run_up(
         vs, prefix=prefix, listen=listen, log_dir=log_dir, services=PIPELINE, extra=extra
     ) as system:
         if has_image:
-            system.group.start(
-                "uav",
-                [
-                    "service",
-                    "uav",
-                    "--vehicle",
-                    "uav1",
-                    "--prefix",
-                    prefix,
-                    "--connect",
-                    system.endpoint,
-                    "--recording",
-                    str(replay),
-                ],
-            )
+            system.start_uav(str(replay))
         console.print(f"router {system.endpoint}; services up in {time.monotonic() - t_start:.1f} s")
         console.print(status_table(collect_status(system.session, prefix, 1.0)))
         if not replay:

@@ -1,5 +1,6 @@
 """`hiermap compose-run deploy/docker-compose.yml` end to end: the deployed fleet (router with the
-deployed auth + ACL, UAV, two UGVs with five stages and a recorder each, and UGV 2's crossloc) as 15 local processes.
+deployed auth + ACL, UAV, two UGVs with five stages and a recorder each, and UGV 2's crossloc) as
+15 local processes.
 
 The replay is cut to the first 40 frames with HIERMAP_LIMIT (an ingest setting from the
 environment, which compose-run passes through to every process). Completion is compose-run's own

@@ -91,10 +91,7 @@ def test_confirmed_loop_gives_an_optimized_map_better_than_odometry(tmp_path, bl
             s.declare_subscriber("hiermap/ugv1/map/config", on_config),
             s.declare_subscriber("hiermap/ugv1/map/cloud/*", on_cloud),
         ]
-        system.group.start(
-            "uav",
-            ["service", "uav", "--vehicle", "uav1", "--connect", system.endpoint, "--recording", recording],
-        )
+        system.start_uav(recording)
         obs = system.observer
         obs.wait_for(
             lambda: obs.counter("ugv1/lcai", "has_image", 0) == 1,

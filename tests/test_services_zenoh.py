@@ -393,10 +393,7 @@ def test_uav_image_reaches_lcai_and_late_joiners(tmp_path) -> None:
 
     jungle = str(Path(REC).with_name("jungle.mcap"))
     with start_system(["ugv1"], log_dir=tmp_path / "logs", services=("lcai",)) as system:
-        system.group.start(
-            "uav",
-            ["service", "uav", "--vehicle", "uav1", "--connect", system.endpoint, "--recording", jungle],
-        )
+        system.start_uav(jungle)
         obs = system.observer
         obs.wait_for(
             lambda: obs.counter("ugv1/lcai", "has_image", 0) == 1,
