@@ -152,6 +152,28 @@ class LoopEvent:
 
 
 @dataclass(frozen=True)
+class Verification:
+    """Geometric verification of the filter's claim at one frame (hiermap.verify; not in the thesis).
+
+    node_id: the node the verified claim names (NO_NODE: nothing to verify, e.g. not relocalized);
+    matched_seq: the stored frame of that node the current scan registered best to (-1 if none);
+    T_matched_scan: (3,) pose (x_m, y_m, theta_rad) of the current scan in that stored frame's sensor
+    frame; score: inlier_ratio / max(rms_m, floor), 0 when unverified; confidence: the score the
+    precision-recall sweep thresholds for the verified method (defined on every frame).
+    """
+
+    seq: int
+    node_id: int = NO_NODE
+    submap_id: int = NO_NODE
+    matched_seq: int = -1
+    T_matched_scan: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    inlier_ratio: float = 0.0
+    rms_m: float = 0.0  # RMS of the inliers, metres (0 when unverified)
+    score: float = 0.0
+    confidence: float = 0.0
+
+
+@dataclass(frozen=True)
 class StepOutput:
     """Everything the pipeline says about one frame."""
 
@@ -160,6 +182,7 @@ class StepOutput:
     belief: Belief
     loop_events: tuple[LoopEvent, ...] = ()
     model: EigenModel | None = None  # set on frames where the eigenspace was rebuilt
+    verification: Verification | None = None  # set when the pipeline runs the verify stage
 
 
 @dataclass(frozen=True)
