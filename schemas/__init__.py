@@ -4,7 +4,8 @@ Imports pydantic, numpy and mcap, plus the plain data types of `hiermap.types` (
 
 * `schemas.messages`: one pydantic message per dataflow stream (`Frame`, `Label`, `EigenFrame`,
   `EigenModel`, `Belief`, `LoopEvent`, `SubmapConfiguration`, `SubmapCloud`, `GeoImage`,
-  `Diagnostics`, `NodeQueryReply`), each with a versioned `SCHEMA_ID` and `from_core`/`to_core`.
+  `Diagnostics`, `NodeQueryReply`, `Verification`), each with a versioned `SCHEMA_ID` and
+  `from_core`/`to_core`.
 * `schemas.codec`: `encode(msg) -> bytes`, `decode(bytes, cls)`, `decode_any(bytes, encoding)`,
   `encoding_string(cls)`; bad payloads raise `schemas.errors.DecodeError` only.
 * `schemas.keys`: `Keys(prefix, vehicle)`, the key table, wildcard matching.

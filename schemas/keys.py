@@ -1,6 +1,6 @@
 """Zenoh key expressions of hiermap: the ONE place they are spelled (architecture.md, Dataflow).
 
-    <prefix>/<vehicle>/frame | label | eigen/frame | eigen/model | belief | loop | diag
+    <prefix>/<vehicle>/frame | label | eigen/frame | eigen/model | belief | loop | verify | diag
     <prefix>/<vehicle>/map/config | map/cloud/<submap_id>
     <prefix>/<vehicle>/query/node | query/map | query/history        (queryables)
     <prefix>/<vehicle>/alive/<service>                               (liveliness tokens)
@@ -30,6 +30,7 @@ from schemas.messages import (
     NodeQueryReply,
     SubmapCloud,
     SubmapConfiguration,
+    Verification,
 )
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -42,6 +43,7 @@ KEY_TABLE: dict[str, type[WireMessage]] = {
     "eigen/model": EigenModel,
     "belief": Belief,
     "loop": LoopEvent,
+    "verify": Verification,  # geometric verification of the belief (verify stage, off the hot path)
     "map/config": SubmapConfiguration,
     "map/cloud/*": SubmapCloud,
     "diag": Diagnostics,
@@ -112,6 +114,10 @@ class Keys:
     @property
     def loop(self) -> str:
         return f"{self.base}/loop"
+
+    @property
+    def verify(self) -> str:
+        return f"{self.base}/verify"
 
     @property
     def map_config(self) -> str:

@@ -25,6 +25,7 @@ from schemas.msg_eigen import EigenFrame, EigenModel
 from schemas.msg_filter import Belief, LoopEvent, NodeQueryReply
 from schemas.msg_map import GeoImage, SubmapCloud, SubmapConfiguration
 from schemas.msg_scan import Frame, Label
+from schemas.msg_verification import Verification
 
 __all__ = [
     "MAX_BEAMS",
@@ -45,6 +46,7 @@ __all__ = [
     "GeoImage",
     "Diagnostics",
     "NodeQueryReply",
+    "Verification",
     "MESSAGE_CLASSES",
     "BY_SCHEMA_ID",
 ]
@@ -61,5 +63,6 @@ MESSAGE_CLASSES: tuple[type[WireMessage], ...] = (
     GeoImage,
     Diagnostics,
     NodeQueryReply,
+    Verification,
 )
 BY_SCHEMA_ID: dict[str, type[WireMessage]] = {c.SCHEMA_ID: c for c in MESSAGE_CLASSES}

@@ -89,6 +89,17 @@ def core_examples() -> dict[str, Any]:
             confidence=0.97,
             matched_vehicle="ugv2",
         ),
+        "Verification": core.Verification(
+            seq=5,
+            node_id=7,
+            submap_id=2,
+            matched_seq=3,
+            T_matched_scan=np.array([0.25, -0.125, 0.03]),
+            inlier_ratio=0.9,
+            rms_m=0.04,
+            score=22.5,
+            confidence=0.875,
+        ),
         "SubmapConfiguration": core.SubmapConfiguration(
             version=2,
             submap_ids=np.arange(n, dtype=np.int64),
@@ -134,6 +145,7 @@ def wire_examples() -> dict[str, WireMessage]:
     out["BeliefEmptyTopk"] = m.Belief.from_core(
         core.Belief(seq=0, node_id=0, submap_id=0, prob=1.0, p_unmapped=1.0, relocalized=False)
     )
+    out["VerificationNone"] = m.Verification.from_core(core.Verification(seq=6))  # nothing to verify
     out["FrameNoGt"] = m.Frame.from_core(
         core.Frame(
             seq=0,
@@ -207,6 +219,7 @@ def test_mcap_round_trip_every_message(tmp_path: Path) -> None:
         m.EigenModel: keys.eigen_model,
         m.Belief: keys.belief,
         m.LoopEvent: keys.loop,
+        m.Verification: keys.verify,
         m.SubmapConfiguration: keys.map_config,
         m.SubmapCloud: keys.map_cloud(2),
         m.Diagnostics: keys.diag,
@@ -406,6 +419,38 @@ BAD_PAYLOADS: list[tuple[str, type[WireMessage], Callable[[], bytes], str]] = [
         m.LoopEvent,
         lambda: _mutated("LoopEvent", _set_field("kind", "maybe")),
         "LoopEvent.kind",
+    ),
+    (
+        "inlier ratio above 1",
+        m.Verification,
+        lambda: _mutated("Verification", _set_field("inlier_ratio", 1.5)),
+        "Verification.inlier_ratio: 1.5 is above",
+    ),
+    (
+        "negative rms",
+        m.Verification,
+        lambda: _mutated("Verification", _set_field("rms_m", -0.1)),
+        "Verification.rms_m: -0.1 is below",
+    ),
+    (
+        "NaN score",
+        m.Verification,
+        lambda: _mutated("Verification", _set_field("score", float("nan"))),
+        "Verification.score: nan",
+    ),
+    (
+        "matched frame without a node",
+        m.Verification,
+        lambda: _mutated("Verification", _set_field("node_id", -1)),
+        "Verification.matched_seq: 3 but node_id is -1",
+    ),
+    (
+        "pose not 3",
+        m.Verification,
+        lambda: _mutated(
+            "Verification", _array("T_matched_scan", 2, [2]), payload=np.zeros(2).tobytes()
+        ),
+        "Verification.T_matched_scan",
     ),
     (
         "rel not n-1",

@@ -17,6 +17,7 @@ def test_per_vehicle_keys() -> None:
     assert k.eigen_model == "hiermap/ugv2/eigen/model"
     assert k.belief == "hiermap/ugv2/belief"
     assert k.loop == "hiermap/ugv2/loop"
+    assert k.verify == "hiermap/ugv2/verify"
     assert k.map_config == "hiermap/ugv2/map/config"
     assert k.map_cloud(12) == "hiermap/ugv2/map/cloud/12"
     assert k.diag == "hiermap/ugv2/diag"
@@ -66,6 +67,7 @@ def test_key_table_maps_keys_to_classes() -> None:
         k.eigen_model: m.EigenModel,
         k.belief: m.Belief,
         k.loop: m.LoopEvent,
+        k.verify: m.Verification,
         k.map_config: m.SubmapConfiguration,
         k.map_cloud(4): m.SubmapCloud,
         k.diag: m.Diagnostics,
