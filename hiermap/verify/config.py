@@ -1,0 +1,39 @@
+"""Configuration of the geometric verification stage (`hiermap.verify`; not in the thesis).
+
+The stage checks the Bayes filter's claim (§3.5 names a mapped node) by registering the current
+scan to stored scans of the named node with 2D point-to-point ICP (`hiermap.peers.icp`), the way
+practical 2D loop closing verifies a place-recognition candidate. Every field has a default that
+runs with no file; the defaults were chosen by measurement on all bundled logs (docs/evaluation.md).
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class VerifyConfig(BaseModel):
+    """Parameters of `hiermap.verify.Verifier` (all lengths in metres, angles in radians)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    enabled: bool = Field(True, description="False: the pipeline skips verification (thesis-pure method)")
+    candidates: str = Field("map", pattern="^(map|topk)$",
+                            description="map: verify the filter's MAP node; topk: re-rank its top-k nodes")
+    top_k: int = Field(3, ge=1, description="nodes of the belief's top-k re-ranked when candidates=topk")
+    frames_per_node: int = Field(3, ge=1, description="stored frames of a node tried, nearest in appearance")
+    exclusion_m: float = Field(10.0, ge=0, description="stored frames less than this travel back are skipped")
+    descriptor_size: int = Field(32, ge=4, description="quantiles of the sorted ranges used to pick frames")
+    descriptor_clip_m: float = Field(20.0, gt=0, description="ranges clipped here in the descriptor")
+    max_point_range_m: float = Field(40.0, gt=0, description="beams farther than this are not used as points")
+    max_stored_points: int = Field(180, ge=3, description="points kept per stored scan (even beam stride)")
+    max_source_points: int = Field(60, ge=3, description="points of the current scan ICP aligns")
+    init_rotations_rad: tuple[float, ...] = Field((0.0, -0.5, 0.5), min_length=1,
+                                                  description="initial rotations of the coarse ICP runs")
+    coarse_iter: int = Field(4, ge=1, description="ICP iterations from each initial rotation")
+    refine_iter: int = Field(12, ge=0, description="ICP iterations refining the best start")
+    max_corr_m: float = Field(1.0, gt=0, description="ICP correspondence gate")
+    inlier_m: float = Field(0.2, gt=0, description="inlier distance after convergence")
+    rms_floor_m: float = Field(0.02, gt=0, description="floor of the inlier RMS in the score")
+    confidence: str = Field("score", pattern="^(score|score_x_prob|score_x_conf)$",
+                            description="verified confidence: ICP score, or times the filter's posterior "
+                            "of the named node (prob) or its confidence")
+    tree_cache: int = Field(512, ge=1, description="KD-trees of stored scans kept (LRU)")

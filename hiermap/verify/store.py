@@ -1,0 +1,94 @@
+"""Per-node store of downsampled scans for geometric verification (`hiermap.verify`).
+
+Every frame the pipeline labels is stored once: its valid beams as body-frame points (float32, at
+most `max_stored_points` by an even beam stride, beams beyond `max_point_range_m` dropped), a small
+appearance descriptor (`descriptor_size` quantiles of the sorted, clipped ranges: the heading-
+invariant sorted-range vector of thesis §3.4 preprocessing, resampled), its node and its odometric
+travelled distance. Memory is about 8·max_stored_points + 4·descriptor_size bytes per frame
+(≈1.6 kB at the defaults, 160 MB for 100k frames). KD-trees of stored scans are built on demand and
+kept in a bounded LRU cache.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from hiermap.peers.base import scan_points
+from hiermap.types import Frame
+from hiermap.verify.config import VerifyConfig
+
+
+def descriptor(frame: Frame, size: int, clip_m: float) -> np.ndarray:
+    """(size,) float32: quantiles of the sorted ranges clipped to clip_m (no return → clip_m), metres."""
+    r = np.asarray(frame.ranges_m, dtype=np.float64)
+    r = np.where(np.isfinite(r) & (r > 0.0) & (r < frame.max_range_m), r, clip_m)
+    s = np.sort(np.minimum(r, clip_m))
+    idx = np.round(np.linspace(0.0, len(s) - 1, size)).astype(np.int64)
+    return s[idx].astype(np.float32)
+
+
+def points(frame: Frame, max_points: int, max_range_m: float) -> np.ndarray:
+    """(m, 2) float64 body-frame points (x forward, y left) of valid beams nearer than max_range_m,
+    thinned to at most max_points by an even stride over the beams (deterministic)."""
+    p = scan_points(frame)
+    if len(p):
+        p = p[np.hypot(p[:, 0], p[:, 1]) <= max_range_m]
+    if len(p) > max_points:
+        p = p[np.round(np.linspace(0.0, len(p) - 1, max_points)).astype(np.int64)]
+    return p
+
+
+class ScanStore:
+    """Stored frames (by insertion index) with their node, travel, descriptor and points."""
+
+    def __init__(self, cfg: VerifyConfig) -> None:
+        self.cfg = cfg
+        self.seqs: list[int] = []
+        self.travelled_m: list[float] = []
+        self._desc = np.zeros((64, cfg.descriptor_size), np.float32)
+        self._pts: list[np.ndarray] = []
+        self._node_frames: dict[int, list[int]] = {}
+        self._trees: OrderedDict[int, cKDTree] = OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self.seqs)
+
+    def add(self, seq: int, node_id: int, travelled_m: float, desc: np.ndarray, pts: np.ndarray) -> None:
+        """Append one frame (desc: (descriptor_size,), pts: (m, 2) metres)."""
+        i = len(self.seqs)
+        if i == len(self._desc):
+            self._desc = np.concatenate([self._desc, np.zeros_like(self._desc)])
+        self._desc[i] = desc
+        self._pts.append(np.asarray(pts, np.float32))
+        self.seqs.append(int(seq))
+        self.travelled_m.append(float(travelled_m))
+        self._node_frames.setdefault(int(node_id), []).append(i)
+
+    def nearest_of_node(self, node_id: int, desc: np.ndarray, max_travel_m: float, k: int) -> list[int]:
+        """Up to k stored indices of `node_id` with travel <= max_travel_m, nearest to desc (stable)."""
+        members = [i for i in self._node_frames.get(int(node_id), ()) if self.travelled_m[i] <= max_travel_m]
+        if len(members) <= k:
+            idx = np.asarray(members, np.int64)
+            d = ((self._desc[idx] - desc) ** 2).sum(axis=1) if len(idx) else np.zeros(0)
+            return [int(i) for i in idx[np.argsort(d, kind="stable")]]
+        idx = np.asarray(members, np.int64)
+        d = ((self._desc[idx] - desc) ** 2).sum(axis=1)
+        return [int(i) for i in idx[np.argsort(d, kind="stable")[:k]]]
+
+    def target(self, i: int) -> tuple[np.ndarray, cKDTree | None]:
+        """Points (m, 2) float64 of stored frame i and their KD-tree (None when < 3 points)."""
+        tree = self._trees.get(i)
+        if tree is None:
+            pts = self._pts[i].astype(np.float64)
+            if len(pts) < 3:
+                return pts, None
+            tree = cKDTree(pts)
+            self._trees[i] = tree
+            if len(self._trees) > self.cfg.tree_cache:
+                self._trees.popitem(last=False)
+        else:
+            self._trees.move_to_end(i)
+        return tree.data, tree

@@ -1,0 +1,100 @@
+"""Geometric verification of the topological filter's claim, one frame at a time (`hiermap.verify`).
+
+Not part of the thesis: Chen's filter (§3.5) names a mapped node from appearance alone, and its
+posterior is a poor confidence when places alias. `Verifier.step(frame, label, belief)` runs after
+the filter on every frame, in seq order:
+
+1. when `belief.relocalized`, the candidate nodes are the MAP node (`candidates="map"`) or the
+   belief's top-k mapped nodes (`"topk"`); for each, the `frames_per_node` stored frames of that
+   node nearest in appearance (sorted-range quantiles, `store.descriptor`) whose travel lies more
+   than `exclusion_m` behind the current frame are registered to the current scan
+   (`register.register`, ICP); the best registration over all of them names the verified node;
+2. the verified confidence is the ICP score, optionally times the filter's posterior (`confidence`);
+3. the current frame is stored under its own node (`label.node_id`) for later frames.
+
+Bad input (duplicate/out-of-order seq, label/belief seq differing from the frame's) raises
+`FrameRejected` before any state changes. The stage is deterministic (no randomness, stable sorts).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hiermap.segmentation import FrameRejected
+from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
+from hiermap.verify.config import VerifyConfig
+from hiermap.verify.register import Registration, register
+from hiermap.verify.store import ScanStore, descriptor, points
+
+
+class Verifier:
+    """Stores every frame's scan per node and verifies the filter's claim by ICP (one `step`)."""
+
+    def __init__(self, cfg: VerifyConfig = VerifyConfig()) -> None:
+        self.cfg = cfg
+        self.store = ScanStore(cfg)
+        self._last_seq: int | None = None
+        self._node_submap: dict[int, int] = {}
+
+    def _check(self, frame: Frame, label: Label, belief: Belief) -> None:
+        seq = int(frame.seq)
+        if self._last_seq is not None and seq <= self._last_seq:
+            raise FrameRejected(seq, f"seq {seq} <= last verified {self._last_seq} (duplicate/out of order)")
+        if label.seq != seq or belief.seq != seq:
+            raise FrameRejected(seq, f"label seq {label.seq} / belief seq {belief.seq} differ from frame seq "
+                                     f"{seq}; pass the label and belief of this frame")
+        if label.node_id < 0:
+            raise FrameRejected(seq, f"label.node_id={label.node_id}: every labelled frame belongs to a node")
+        if np.asarray(frame.ranges_m).ndim != 1:
+            raise FrameRejected(seq, f"ranges_m must be 1-D, got shape {np.asarray(frame.ranges_m).shape}")
+
+    def step(self, frame: Frame, label: Label, belief: Belief) -> Verification:
+        """Verify `belief`'s claim at `frame` (label and belief of the same seq); then store the frame."""
+        self._check(frame, label, belief)
+        cfg = self.cfg
+        self._last_seq = int(frame.seq)
+        desc = descriptor(frame, cfg.descriptor_size, cfg.descriptor_clip_m)
+        pts = points(frame, cfg.max_stored_points, cfg.max_point_range_m)
+        ver = Verification(seq=int(frame.seq))
+        if belief.relocalized and belief.node_id >= 0:
+            ver = self._verify(belief, label.travelled_m - cfg.exclusion_m, desc, pts)
+        self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts)
+        self._node_submap.setdefault(int(label.node_id), int(label.submap_id))
+        return ver
+
+    # -- internals -------------------------------------------------------------------------------------
+    def _candidates(self, belief: Belief) -> list[tuple[int, float]]:
+        """(node id, filter posterior) of the nodes to verify, the MAP node first."""
+        out = [(int(belief.node_id), float(belief.prob))]
+        if self.cfg.candidates == "topk":
+            for np_ in belief.topk[: self.cfg.top_k]:
+                if np_.node_id != belief.node_id and np_.node_id >= 0:
+                    out.append((int(np_.node_id), float(np_.prob)))
+        return out
+
+    def _verify(self, belief: Belief, max_travel_m: float, desc: np.ndarray, pts: np.ndarray) -> Verification:
+        cfg = self.cfg
+        src = pts
+        if len(src) > cfg.max_source_points:
+            src = src[np.round(np.linspace(0.0, len(src) - 1, cfg.max_source_points)).astype(np.int64)]
+        best: tuple[Registration, int, int, float] | None = None
+        for node, prob in self._candidates(belief):
+            for i in self.store.nearest_of_node(node, desc, max_travel_m, cfg.frames_per_node):
+                target, tree = self.store.target(i)
+                reg = register(src, target, tree, cfg)
+                if best is None or reg.score > best[0].score:
+                    best = (reg, node, i, prob)
+        if best is None:  # the named node has no stored frame outside the exclusion window
+            return Verification(seq=int(belief.seq), node_id=int(belief.node_id),
+                                submap_id=int(belief.submap_id))
+        reg, node, i, prob = best
+        conf = reg.score
+        if cfg.confidence == "score_x_prob":
+            conf *= prob
+        elif cfg.confidence == "score_x_conf":
+            conf *= float(belief.confidence)
+        submap = int(belief.submap_id) if node == belief.node_id else self._node_submap.get(node, NO_NODE)
+        return Verification(seq=int(belief.seq), node_id=node, submap_id=submap,
+                            matched_seq=self.store.seqs[i], T_matched_scan=reg.pose,
+                            inlier_ratio=reg.inlier_ratio, rms_m=reg.rms_m,
+                            score=reg.score, confidence=float(conf))
