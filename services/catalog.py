@@ -1,9 +1,10 @@
 """The service catalog: name → (settings class, stage class), and `run_service`, the body of
 `hiermap service <name>`: settings from env + CLI, keys, stage, runtime, signals, run.
 
-Pipeline stages (one process each, per vehicle): ingest → segmentation → eigenspace → bayes, plus
-lcai (submap configuration), recorder (MCAP journal + history queries), uav (aerial image) and
-crossloc (fleet: relocalization in another vehicle's published map).
+Pipeline stages (one process each, per vehicle): ingest → segmentation → eigenspace → bayes, then
+verify (geometric check of the belief, off the frame → belief path), plus lcai (submap
+configuration), recorder (MCAP journal + history queries), uav (aerial image) and crossloc (fleet:
+relocalization in another vehicle's published map).
 """
 
 from __future__ import annotations
@@ -24,14 +25,15 @@ SERVICES: dict[str, tuple[str, str, str | None]] = {
     "segmentation": ("services.segmentation", "SegmentationStage", None),
     "eigenspace": ("services.eigenspace", "EigenspaceStage", None),
     "bayes": ("services.bayes", "BayesStage", None),
+    "verify": ("services.verify", "VerifyStage", None),  # ICP check of the belief, lags if slower
     "lcai": ("services.lcai", "LcaiStage", None),
     "recorder": ("services.recorder", "RecorderStage", "RecorderSettings"),
     "uav": ("services.uav", "UavStage", "UavSettings"),
     "crossloc": ("services.crossloc", "CrossLocStage", "CrossLocSettings"),  # fleet: in a peer's map
 }
 # Services off the frame → belief path yield the CPU to it (2 shared cores): lower priority.
-DEFAULT_NICE = {"recorder": 5, "lcai": 5, "uav": 5}
-PIPELINE = ("segmentation", "eigenspace", "bayes", "lcai", "recorder")  # started before the ingest
+DEFAULT_NICE = {"recorder": 5, "lcai": 5, "uav": 5, "verify": 5}
+PIPELINE = ("segmentation", "eigenspace", "bayes", "verify", "lcai", "recorder")  # started before ingest
 
 
 def resolve(name: str) -> tuple[type[ServiceSettings], type]:

@@ -15,7 +15,7 @@ from typing import Any
 from schemas import messages as m
 from schemas.keys import Keys
 
-STREAMS = ("label", "eigen/frame", "eigen/model", "belief", "loop")
+STREAMS = ("label", "eigen/frame", "eigen/model", "belief", "loop", "verify")
 
 
 def offline_messages(
@@ -36,6 +36,8 @@ def offline_messages(
         res["eigen/frame"].append(m.EigenFrame.from_core(o.eigenframe, vehicle=vehicle))
         res["loop"].extend(m.LoopEvent.from_core(e, vehicle=vehicle) for e in o.loop_events)
         res["belief"].append(m.Belief.from_core(o.belief, vehicle=vehicle))
+        if o.verification is not None:  # None when the pipeline config disables verify
+            res["verify"].append(m.Verification.from_core(o.verification, vehicle=vehicle))
     return dict(res)
 
 

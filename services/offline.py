@@ -6,7 +6,8 @@ schemas and codec bytes the distributed recorder writes, via `RecordingWriter.wr
 
 * `<p>/<v>/frame` — the input frames (so evaluation has the ground truth), plus the Foxglove scan,
   odometry and ground-truth channels that `write_frame` adds;
-* `<p>/<v>/label`, `eigen/frame`, `eigen/model` (on each rebuild), `belief`, `loop`;
+* `<p>/<v>/label`, `eigen/frame`, `eigen/model` (on each rebuild), `belief`, `loop`, and `verify`
+  (one `Verification` per frame, unless the config sets `verify.enabled: false`);
 * `<p>/<v>/diag` — one Diagnostics message at the end: frames, rejected frames, and the per-frame
   latency of `HierMapper.step` (mean/p50/p99/max ms) that `hiermap eval` reports as ms/frame;
 * `/<v>/graph` — a `foxglove.SceneUpdate` topological graph (nodes as spheres at their dead-reckoned
@@ -163,6 +164,7 @@ def run_offline(
     mapper = HierMapper(cfg)
     lat: list[float] = []
     rejected = 0
+    verified = 0
     events: dict[str, int] = {}
     origin = frames[0].gt_pose if frames[0].gt_pose is not None else np.zeros(3)
     node_sum: dict[int, np.ndarray] = {}
@@ -185,6 +187,9 @@ def run_offline(
             rec.write_message(keys.label, m.Label.from_core(out.label, vehicle=v), st)
             rec.write_message(keys.eigen_frame, m.EigenFrame.from_core(out.eigenframe, vehicle=v), st)
             rec.write_message(keys.belief, m.Belief.from_core(out.belief, vehicle=v), st)
+            if out.verification is not None:
+                rec.write_message(keys.verify, m.Verification.from_core(out.verification, vehicle=v), st)
+                verified += int(out.verification.node_id >= 0)
             for e in out.loop_events:
                 rec.write_message(keys.loop, m.LoopEvent.from_core(e, vehicle=v), st)
                 events[e.kind] = events.get(e.kind, 0) + 1
@@ -201,7 +206,7 @@ def run_offline(
             if on_frame:
                 on_frame(i + 1, len(frames))
         arr = np.array(lat) if lat else np.zeros(1)
-        counters = {"frames": len(frames), "processed": len(lat)}
+        counters = {"frames": len(frames), "processed": len(lat), "verified": verified}
         counters.update({f"loop_{k}": c for k, c in events.items()})
         diag = m.Diagnostics(
             vehicle=v, service=SERVICE, seq=int(frames[-1].seq), stamp_s=float(frames[-1].stamp_s),
@@ -221,7 +226,10 @@ def run_offline(
 def read_run(path: str | Path, *, vehicle: str | None = None) -> Any:
     """The recorded outputs of one vehicle in an MCAP (from `hiermap run` or the distributed
     recorder) as a `hiermap.eval.suite.RunOutputs`: frames, labels, beliefs, eigen models, loop
-    events, the offline runner's ms/frame (NaN when absent) and the effective config (metadata)."""
+    events, verifications (empty when the run had verify disabled), the offline runner's ms/frame
+    (NaN when absent) and the effective config (metadata)."""
+    import dataclasses
+
     from hiermap.eval.suite import RunOutputs
     from hiermap.pipeline import PipelineConfig
     from schemas.keys import Keys
@@ -231,7 +239,7 @@ def read_run(path: str | Path, *, vehicle: str | None = None) -> Any:
     frames = list(read_frames(path, vehicle=vehicle))
     v = vehicle or meta.get("vehicle", "ugv1")
     keys = Keys(meta.get("prefix", "hiermap"), v)
-    wanted = [keys.label, keys.belief, keys.eigen_model, keys.loop, keys.diag]
+    wanted = [keys.label, keys.belief, keys.eigen_model, keys.loop, keys.verify, keys.diag]
     got: dict[str, list[Any]] = {k: [] for k in wanted}
     for key, _stamp, msg in read_messages(path, keys=wanted):
         got[key].append(msg)
@@ -251,7 +259,11 @@ def read_run(path: str | Path, *, vehicle: str | None = None) -> Any:
             cfg = PipelineConfig.model_validate_json(meta["config"])
         except Exception as exc:
             raise InputError(f"{path}: metadata 'config' is not a valid PipelineConfig ({exc})") from None
+    extra: dict[str, Any] = {}
+    if "verifications" in {f.name for f in dataclasses.fields(RunOutputs)}:
+        extra["verifications"] = [x.to_core() for x in by_seq(got[keys.verify])]
     return RunOutputs(
+        **extra,
         frames=frames,
         labels=[x.to_core() for x in by_seq(got[keys.label])],
         beliefs=[x.to_core() for x in by_seq(got[keys.belief])],

@@ -61,7 +61,7 @@ def run_up(
 
     def extra(name: str, vehicle: str) -> list[str]:
         args: list[str] = []
-        if pipeline_config and name in ("segmentation", "eigenspace", "bayes"):
+        if pipeline_config and name in ("segmentation", "eigenspace", "bayes", "verify"):
             args += ["--pipeline-config", pipeline_config]
         if name == "recorder" and record:
             args += ["-o", record_path(record, vehicle, vs)]

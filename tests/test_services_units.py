@@ -172,6 +172,7 @@ def test_the_wire_carries_every_field_the_stages_pass_each_other() -> None:
     rec = Path(__file__).resolve().parents[1] / "recordings" / "aces.mcap"
     mapper = HierMapper()
     lost: set[str] = set()
+    kinds: set[str] = set()
     for frame in list(read_frames(rec))[:120]:
         out = mapper.step(frame)
         pairs = [
@@ -182,6 +183,9 @@ def test_the_wire_carries_every_field_the_stages_pass_each_other() -> None:
         ]
         pairs += [(out.model, m.EigenModel)] if out.model is not None else []
         pairs += [(e, m.LoopEvent) for e in out.loop_events]
+        assert out.verification is not None  # the default config runs the verify stage
+        pairs += [(out.verification, m.Verification)]
+        kinds.add("verified" if out.verification.matched_seq >= 0 else "unverified")
         for core, cls in pairs:
             back = codec.decode(codec.encode(cls.from_core(core)), cls).to_core()
             for f in dataclasses.fields(core):
@@ -192,6 +196,7 @@ def test_the_wire_carries_every_field_the_stages_pass_each_other() -> None:
                 if not same and f.name != "vehicle":
                     lost.add(f"{type(core).__name__}.{f.name}")
     assert not lost, f"fields changed or dropped by the wire: {sorted(lost)}"
+    assert kinds == {"verified", "unverified"}  # both shapes of a Verification went over the wire
 
 
 def test_parent_watch_notices_a_dead_supervisor() -> None:

@@ -38,14 +38,15 @@ def wait_done(system: System, vehicle: str = "ugv1", deadline_s: float = 120.0) 
         system.group.check,
     )
     last = obs.counter(f"{vehicle}/ingest", "last_frame_seq")
-    t_end = time.monotonic() + 30
-    while True:
-        b = obs.history_last(vehicle, "belief")
-        if b is not None and b.seq >= last:
-            return
-        assert time.monotonic() < t_end, "recorder never journaled the last belief"
-        with obs.cond:
-            obs.cond.wait(0.1)
+    t_end = time.monotonic() + 60
+    for suffix in ("belief", "verify"):  # verify trails the beliefs (off the hot path): wait for both
+        while True:
+            b = obs.history_last(vehicle, suffix)
+            if b is not None and b.seq >= last:
+                break
+            assert time.monotonic() < t_end, f"recorder never journaled the last {suffix}"
+            with obs.cond:
+                obs.cond.wait(0.1)
 
 
 def wait_belief(system: System, seq: int, vehicle: str = "ugv1", deadline_s: float = 60.0) -> None:
