@@ -1,7 +1,7 @@
 """Zenoh key expressions of hiermap: the ONE place they are spelled (architecture.md, Dataflow).
 
     <prefix>/<vehicle>/frame | label | eigen/frame | eigen/model | belief | loop | verify | diag
-    <prefix>/<vehicle>/map/config | map/cloud/<submap_id>
+    <prefix>/<vehicle>/map/config | map/cloud/<submap_id> | skip/<service>
     <prefix>/<vehicle>/query/node | query/map | query/history        (queryables)
     <prefix>/<vehicle>/alive/<service>                               (liveliness tokens)
     <prefix>/uav/<uav>/image
@@ -47,6 +47,7 @@ KEY_TABLE: dict[str, type[WireMessage]] = {
     "map/config": SubmapConfiguration,
     "map/cloud/*": SubmapCloud,
     "diag": Diagnostics,
+    "skip/*": Diagnostics,  # stage `*` dropped this seq (its process() rejected it): releases ingest credit
     "query/node": NodeQueryReply,
     "query/map": SubmapConfiguration,
     "cross/*/belief": Belief,  # the vehicle's place in peer `*`'s map (fleet crossloc stage)
@@ -136,6 +137,14 @@ class Keys:
     @property
     def diag(self) -> str:
         return f"{self.base}/diag"
+
+    def skip(self, service: str) -> str:
+        """Skip markers of one stage: one `Diagnostics` per seq its `process()` rejected."""
+        return f"{self.base}/skip/{check_name(service, 'service')}"
+
+    @property
+    def skip_all(self) -> str:
+        return f"{self.base}/skip/*"
 
     @property
     def query_node(self) -> str:
