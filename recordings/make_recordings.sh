@@ -28,6 +28,9 @@ if [[ "${1:-}" != "--table" ]]; then
     # 3 same-direction + 1 opposite-direction revisits within 1 km.
     hiermap sim -o recordings/jungle.mcap --length-m 1000 --seed 2 --foxglove-scan-every 10
     hiermap sim --osm "$OSM/monaco.osm.gz" -o recordings/monaco.mcap --foxglove-scan-every 10
+    # two vehicles on different, overlapping routes (UGV 2 enters UGV 1's roads after half of its
+    # route): the compose fleet's scenario (cross-vehicle relocalization, merged map); 5 Hz scans
+    hiermap sim -o recordings/fleet.mcap --vehicles 2 --length-m 250 --seed 1 --config recordings/fleet-sim.json --foxglove-scan-every 10
   else
     echo "hiermap sim is not available: skipped jungle.mcap and monaco.mcap" >&2
   fi
@@ -43,12 +46,14 @@ from schemas.recording import read_frames, recording_info
 
 for path in sorted(Path("recordings").glob("*.mcap")):
     info = recording_info(path)
-    frames = list(read_frames(path))
-    if info["has_ground_truth"]:
-        xy = np.array([f.gt_pose[:2] for f in frames])
-        length = float(np.hypot(*np.diff(xy, axis=0).T).sum())
-    else:
-        length = float(sum(np.hypot(f.odom_delta[0], f.odom_delta[1]) for f in frames))
+    length = 0.0  # summed over the vehicles of a fleet recording
+    for vehicle in info["vehicles"] if len(info["vehicles"]) > 1 else [None]:
+        frames = list(read_frames(path, vehicle=vehicle))
+        if info["has_ground_truth"]:
+            xy = np.array([f.gt_pose[:2] for f in frames])
+            length += float(np.hypot(*np.diff(xy, axis=0).T).sum())
+        else:
+            length += float(sum(np.hypot(f.odom_delta[0], f.odom_delta[1]) for f in frames))
     print(f"| `{path.name}` | {info['frames']} | {length:.1f} | {info['beams']} | "
           f"{'yes' if info['has_ground_truth'] else 'no'} | {'yes' if info['has_image'] else 'no'} |"
           f"  ({path.stat().st_size / 1e6:.2f} MB)")
