@@ -2,11 +2,16 @@
 offline runner on the same recording in the same run.
 
 1. offline: `run_batch` over the frames in a child process with the services' environment (one BLAS
-   thread), timed around the loop only → frames/s;
+   thread), timed around the loop only → frames/s (with and without the verify stage);
 2. throughput: router + stages + recorder as processes, the ingest at `--rate max` (credit window)
    → frames/s between the first frame published and the last belief received (ingest's clock);
 3. latency: a fresh system, the ingest at a fixed `--hz` (75 by default) → p50/p99 of ingest
    publish → belief received, both stamped by the ingest's monotonic clock.
+
+The verify stage trails the beliefs (off the hot path, its own table): in both runs the bench waits
+for its last verification and reports its frames/s, its tail after the last belief, its largest lag
+in frames, its diag latency and its `Verifier.step` cost per frame (`verify_figures`). The targets
+apply to the frame → belief path only.
 """
 
 from __future__ import annotations
@@ -24,13 +29,17 @@ from services.launcher import child_env, start_system
 TARGETS = {"throughput_fps": 1000.0, "latency_p50_ms": 5.0, "latency_p99_ms": 20.0, "ratio": 0.5}
 
 
-def offline_fps(recording: str, limit: int | None) -> dict[str, float]:
+def offline_fps(recording: str, limit: int | None, verify: bool = True) -> dict[str, float]:
+    """`run_batch` frames/s in a child with the services' BLAS threading; `verify=False` runs the
+    pipeline without the verify stage (the frame → belief work alone)."""
     code = (
         "import json, sys, time\n"
         "from schemas.recording import read_frames\n"
-        "from hiermap.pipeline import run_batch\n"
+        "from hiermap.pipeline import PipelineConfig, run_batch\n"
         f"frames = list(read_frames({recording!r}))[:{limit or 'None'}]\n"
-        "t = time.perf_counter(); out = run_batch(frames, skip_rejected=True); dt = time.perf_counter() - t\n"
+        f"cfg = PipelineConfig.model_validate({{'verify': {{'enabled': {verify!r}}}}})\n"
+        "t = time.perf_counter(); out = run_batch(frames, cfg, skip_rejected=True)\n"
+        "dt = time.perf_counter() - t\n"
         "print(json.dumps({'frames': len(frames), 'seconds': dt, 'fps': len(frames) / dt}))\n"
     )
     res = subprocess.run(
@@ -52,7 +61,7 @@ def distributed(recording: str, args: list[str], timeout_s: float = 600.0) -> di
         # the final diag is published at once when done; its latency stats cover the last 2000 frames
         frames = int(d.counters["frames"])
         seconds = d.counters["replay_ms"] / 1e3
-        return {
+        result = {
             "frames": frames,
             "seconds": seconds,
             "fps": frames / seconds if seconds else 0.0,
@@ -61,6 +70,34 @@ def distributed(recording: str, args: list[str], timeout_s: float = 600.0) -> di
             "latency_max_ms": d.latency_max_ms,
             "latency_count": d.latency_count,
         }
+        if "verify" in PIPELINE:
+            result["verify"] = verify_figures(system, int(d.counters["last_frame_seq"]), frames, timeout_s)
+        return result
+
+
+def verify_figures(system: Any, last_seq: int, frames: int, timeout_s: float) -> dict[str, float]:
+    """The verify stage, measured apart from the frame → belief path it trails: waits for its last
+    verification, then frames/s from the first belief to the last verification (launcher clock),
+    the tail after the last belief, the largest lag in frames seen, its diag latency (first input
+    part received → verification published) and its time inside `Verifier.step` per frame."""
+    obs = system.observer
+    obs.wait_for(lambda: obs.verify_seq.get("ugv1", -1) >= last_seq, timeout_s, "the last verification",
+                 system.group.check)
+    obs.wait_for(lambda: obs.counter("ugv1/verify", "last_seq") >= last_seq, 10.0, "the verify diag",
+                 system.group.check)
+    b0, b1 = obs.seen[("ugv1", "belief")]
+    _v0, v1 = obs.seen[("ugv1", "verify")]
+    d = obs.diag["ugv1/verify"]
+    processed = max(int(d.counters.get("processed", 0)), 1)
+    return {
+        "fps": frames / (v1 - b0) if v1 > b0 else 0.0,
+        "tail_s": max(v1 - b1, 0.0),
+        "max_lag_frames": obs.max_verify_lag.get("ugv1", 0),
+        "latency_p50_ms": d.latency_p50_ms,
+        "latency_p99_ms": d.latency_p99_ms,
+        "step_ms": d.counters.get("verify_ms_total", 0) / processed,
+        "verified": int(d.counters.get("verified", 0)),
+    }
 
 
 def run_bench(
@@ -76,12 +113,14 @@ def run_bench(
     console = Console()
     t0 = time.monotonic()
     off = offline_fps(recording, limit)
+    off_hot = offline_fps(recording, limit, verify=False)
     thr = distributed(recording, ["--rate", "max"] + (["--limit", str(limit)] if limit else []))
     lat = distributed(recording, ["--hz", str(hz), "--limit", str(latency_frames)])
     ratio = thr["fps"] / off["fps"] if off["fps"] else 0.0
     result = {
         "recording": recording,
         "offline": off,
+        "offline_without_verify": off_hot,
         "throughput": thr,
         "latency": lat,
         "ratio": ratio,
@@ -102,6 +141,7 @@ def run_bench(
         )
 
     row(f"offline run_batch frames/s ({off['frames']} frames)", off["fps"], 0.0, True)
+    row("offline run_batch frames/s without verify", off_hot["fps"], 0.0, True)
     row(
         f"distributed frames/s at --rate max ({thr['frames']} frames)",
         thr["fps"],
@@ -118,7 +158,30 @@ def run_bench(
     )
     row(f"latency p99 ms at {hz:g} Hz", lat["latency_p99_ms"], TARGETS["latency_p99_ms"], False, "{:.2f}")
     console.print(table)
+    if "verify" in thr and "verify" in lat:
+        console.print(verify_table(thr["verify"], lat["verify"], hz))
     return result
+
+
+def verify_table(thr: dict[str, float], lat: dict[str, float], hz: float) -> Any:
+    """The verify stage's own figures (off the hot path: no target, it may trail the beliefs)."""
+    from rich.table import Table
+
+    table = Table(title="verify stage (off the frame → belief path; trails the beliefs when slower)")
+    for col in ("measure", "at --rate max", f"at {hz:g} Hz"):
+        table.add_column(col)
+    rows = [
+        ("frames/s (first belief → last verification)", "fps", "{:.1f}"),
+        ("tail after the last belief, s", "tail_s", "{:.2f}"),
+        ("largest lag behind the beliefs, frames", "max_lag_frames", "{:.0f}"),
+        ("latency p50 ms (frame in → verification out)", "latency_p50_ms", "{:.2f}"),
+        ("latency p99 ms", "latency_p99_ms", "{:.2f}"),
+        ("Verifier.step ms/frame", "step_ms", "{:.2f}"),
+        ("frames verified (a claim checked)", "verified", "{:.0f}"),
+    ]
+    for name, key, fmt in rows:
+        table.add_row(name, fmt.format(thr[key]), fmt.format(lat[key]))
+    return table
 
 
 def fleet_load(

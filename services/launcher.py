@@ -155,18 +155,32 @@ class ProcessGroup:
 
 
 class Observer:
-    """The launcher's Zenoh client: newest belief seq per vehicle, latest diag per service."""
+    """The launcher's Zenoh client: newest belief / verification seq per vehicle (with the monotonic
+    times the first and the newest arrived, for the bench), latest diag per service."""
 
     def __init__(self, session: zenoh.Session, prefix: str):
         self.session = session
         self.prefix = prefix
         self.cond = threading.Condition()
         self.belief_seq: dict[str, int] = {}
+        self.verify_seq: dict[str, int] = {}
+        self.seen: dict[tuple[str, str], tuple[float, float]] = {}  # (vehicle, stream) -> first, newest
+        self.max_verify_lag: dict[str, int] = {}  # newest belief seq - newest verification seq, max
         self.diag: dict[str, Any] = {}
         self._subs = [
             session.declare_subscriber(f"{prefix}/*/belief", self._on_belief),
+            session.declare_subscriber(f"{prefix}/*/verify", self._on_verification),
             session.declare_subscriber(f"{prefix}/*/diag", self._on_diag),
         ]
+
+    def _newer(self, newest: dict[str, int], stream: str, msg: Any) -> None:
+        if msg.seq > newest.get(msg.vehicle, -1):
+            now = time.monotonic()
+            newest[msg.vehicle] = msg.seq
+            self.seen[(msg.vehicle, stream)] = (self.seen.get((msg.vehicle, stream), (now, now))[0], now)
+            lag = self.belief_seq.get(msg.vehicle, -1) - self.verify_seq.get(msg.vehicle, -1)
+            self.max_verify_lag[msg.vehicle] = max(self.max_verify_lag.get(msg.vehicle, 0), lag)
+            self.cond.notify_all()
 
     def _on_belief(self, sample: zenoh.Sample) -> None:
         try:
@@ -174,9 +188,15 @@ class Observer:
         except InputError:
             return
         with self.cond:
-            if b.seq > self.belief_seq.get(b.vehicle, -1):
-                self.belief_seq[b.vehicle] = b.seq
-                self.cond.notify_all()
+            self._newer(self.belief_seq, "belief", b)
+
+    def _on_verification(self, sample: zenoh.Sample) -> None:
+        try:
+            v = codec.decode(sample.payload.to_bytes(), m.Verification)
+        except InputError:
+            return
+        with self.cond:
+            self._newer(self.verify_seq, "verify", v)
 
     def _on_diag(self, sample: zenoh.Sample) -> None:
         try:

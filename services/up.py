@@ -1,9 +1,10 @@
 """`hiermap up --replay REC`: the README's main job, end to end through separate processes.
 
-Starts the router and, per vehicle, segmentation, eigenspace, bayes, lcai and recorder (plus the
-uav service when the recording holds an aerial image), waits for their liveliness, starts the
+Starts the router and, per vehicle, segmentation, eigenspace, bayes, verify, lcai and recorder (plus
+the uav service when the recording holds an aerial image), waits for their liveliness, starts the
 ingest, follows the beliefs with a progress bar until the ingest reports the last frame
-acknowledged and the recorder holds the last belief, prints the summary, stops everything.
+acknowledged and the recorder holds the last belief and the last verification, prints the summary,
+stops everything.
 """
 
 from __future__ import annotations
@@ -141,18 +142,23 @@ def follow(system: System, vehicles: list[str], timeout_s: float, console: Any) 
         obs.wait_for(done, timeout_s, "the end of the replay (ingest done)", system.group.check)
     for v in vehicles:
         last = obs.counter(f"{v}/ingest", "last_frame_seq")
+        # the verify stage trails the beliefs (off the hot path): wait for its last output too
+        verify = obs.counter(f"{v}/verify", "verify_enabled", 0) == 1
+        for suffix in ("belief", "verify") if verify else ("belief",):
 
-        def journaled(v: str = v, last: int = last) -> bool:
-            b = obs.history_last(v, "belief")
-            return b is not None and b.seq >= last
+            def journaled(v: str = v, last: int = last, suffix: str = suffix) -> bool:
+                b = obs.history_last(v, suffix)
+                return b is not None and b.seq >= last
 
-        t_end = time.monotonic() + 30.0
-        while not journaled():
-            system.group.check()
-            if time.monotonic() > t_end:
-                raise InputError(f"{v}: the recorder did not journal the belief of seq {last} within 30 s")
-            with obs.cond:
-                obs.cond.wait(0.1)
+            t_end = time.monotonic() + 60.0
+            while not journaled():
+                system.group.check()
+                if time.monotonic() > t_end:
+                    raise InputError(
+                        f"{v}: the recorder did not journal the {suffix} of seq {last} within 60 s"
+                    )
+                with obs.cond:
+                    obs.cond.wait(0.1)
 
 
 def summarise(system: System, vehicles: list[str], elapsed_s: float) -> dict[str, dict[str, Any]]:
@@ -176,6 +182,8 @@ def summarise(system: System, vehicles: list[str], elapsed_s: float) -> dict[str
             "loops_confirmed": c("bayes", "loops_confirmed"),
             "loops_rejected": c("bayes", "loops_rejected"),
             "relocalized_frames": c("bayes", "relocalized"),
+            "verifications": c("verify", "published_verification"),
+            "verified_frames": c("verify", "verified"),
             "rejected_frames": c("segmentation", "skipped")
             + sum(
                 (status.get(f"{v}/segmentation", {}).get("diag").rejected.values())
@@ -213,6 +221,7 @@ def print_summary(
         "loops_opened": "opened",
         "loops_rejected": "rejected",
         "relocalized_frames": "relocalized",
+        "verified_frames": "verified",
         "frames_per_s": "frames/s",
         "latency_p50_ms": "p50 ms",
         "latency_p99_ms": "p99 ms",
@@ -227,7 +236,8 @@ def print_summary(
         console.print(
             f"{v}: {s['frames']} frames, {s['submaps']} submaps, {s['nodes']} nodes; loop closures found: "
             f"{s['loops_confirmed']} confirmed ({s['loops_opened']} opened, {s['loops_rejected']} rejected); "
-            f"{s['relocalized_frames']} relocalized frames; {s['frames_per_s']} frames/s"
+            f"{s['relocalized_frames']} relocalized frames ({s['verified_frames']} checked by verify); "
+            f"{s['frames_per_s']} frames/s"
         )
         if record:
             console.print(f"{v}: recorded {record_path(record, v, vehicles)}")

@@ -72,6 +72,7 @@ def test_rate_max_equals_offline_and_serves_late_joiners(tmp_path, offline_refer
         belief = system.observer.latest("hiermap/ugv1/belief")
         assert model == ref["eigen/model"][-1]
         assert belief == ref["belief"][-1]
+        assert system.observer.latest("hiermap/ugv1/verify") == ref["verify"][-1]
         # operator commands against the live system
         q = subprocess.run(
             [sys.executable, "-m", "services.cli", "query", "node", "--connect", system.endpoint],
@@ -92,9 +93,12 @@ def test_rate_max_equals_offline_and_serves_late_joiners(tmp_path, offline_refer
         )
         assert st.returncode == 0, st.stderr
         status = json.loads(st.stdout)
-        for name in ("ingest", "segmentation", "eigenspace", "bayes", "lcai", "recorder"):
+        for name in ("ingest", "segmentation", "eigenspace", "bayes", "verify", "lcai", "recorder"):
             assert status[f"ugv1/{name}"]["alive"]
         assert status["ugv1/bayes"]["counters"]["processed"] == limit
+        verify = status["ugv1/verify"]["counters"]
+        assert verify["processed"] == verify["published_verification"] == limit
+        assert verify["verified"] == sum(v.node_id >= 0 for v in ref["verify"]) > 0
         assert status["ugv1/ingest"]["counters"]["done"] == 1
         # the lcai map query: the unoptimized chain over every submap so far
         config = system.observer.latest("hiermap/ugv1/query/map")
@@ -131,7 +135,7 @@ def test_rate_max_equals_offline_and_serves_late_joiners(tmp_path, offline_refer
         assert [json.loads(line)["seq"] for line in h.stdout.splitlines()] == [limit - 2, limit - 1]
     dist = recorded_messages(str(out))
     assert diff_outputs(ref, dist) == []
-    assert len(dist["belief"]) == limit
+    assert len(dist["belief"]) == len(dist["verify"]) == limit
 
 
 def test_finite_rate_equals_offline(tmp_path, offline_reference) -> None:
@@ -169,7 +173,8 @@ def test_kill_minus_9_and_restart_of_each_stage(tmp_path, offline_reference) -> 
                 ",".join(PIPELINE),
             ],
         )
-        for i, name in enumerate(("segmentation", "eigenspace", "bayes", "lcai", "recorder", "ingest")):
+        stages = ("segmentation", "eigenspace", "bayes", "verify", "lcai", "recorder", "ingest")
+        for i, name in enumerate(stages):
             wait_belief(system, 30 * (i + 1))
             system.kill(f"ugv1/{name}")
             system.restart(f"ugv1/{name}")
@@ -242,6 +247,13 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
                     codec.encoding_string(m.Belief),
                 ),
             ],
+            "verify": [  # only the recorder consumes it
+                (b"HMW1", codec.encoding_string(m.Verification)),
+                (
+                    codec.encode(ref["verify"][future].model_copy(update={"vehicle": "ugv9"})),
+                    codec.encoding_string(m.Verification),
+                ),
+            ],
             "eigen/model": [
                 (b"x" * 64, enc[m.EigenModel]),
                 (
@@ -270,7 +282,8 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
         assert rejected["segmentation"] >= 6  # every bad frame
         assert rejected["eigenspace"] >= 6 + 2  # bad frames and bad labels
         assert rejected["bayes"] >= 2 + 2 + 2  # bad labels, eigenframes, models
-        assert rejected["recorder"] >= 8
+        assert rejected["verify"] >= 6 + 2 + 2  # bad frames, labels, beliefs
+        assert rejected["recorder"] >= 10
         assert rejected["ingest"] >= 2  # its credit-window input
         assert all(e["alive"] for k, e in status.items() if k != "ugv1/uav")
     assert diff_outputs(ref, recorded_messages(str(out))) == []
@@ -435,3 +448,8 @@ def test_bench_pipeline_smoke() -> None:
         out["throughput"]["fps"] / out["offline"]["fps"]
     )
     assert 0 < out["latency"]["latency_p50_ms"] <= out["latency"]["latency_p99_ms"]
+    assert out["offline_without_verify"]["frames"] == 60
+    for run in ("throughput", "latency"):  # the verify stage, measured apart from the hot path
+        ver = out[run]["verify"]
+        assert ver["fps"] > 0 and ver["tail_s"] >= 0 and ver["max_lag_frames"] >= 0
+        assert 0 < ver["latency_p50_ms"] <= ver["latency_p99_ms"] and ver["step_ms"] > 0
