@@ -148,7 +148,14 @@ class RecorderStage(StageLogic):
             s.declare_subscriber(self.keys.all_uav_images, self._on_sample),
         ]
         self._q = s.declare_queryable(self.keys.query_history, self._on_history, complete=True)
-        # catch up: every producer journal, from the start (duplicates of live samples are dropped)
+        self.resync(runtime)
+
+    def resync(self, runtime: StageRuntime) -> None:
+        """Catch up: every producer journal, from the start (duplicates of live samples are dropped).
+        At start-up, and again after a router restart or when a service (re)appears (services/stage.py):
+        what was published while the router was away reached no subscriber."""
+        s = runtime.session
+        assert s is not None
         for sel in (f"{self.keys.base}/**?from=0", f"{self.keys.all_uav_images}?from=0"):
             for reply in s.get(
                 sel,
