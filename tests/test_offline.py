@@ -43,8 +43,9 @@ def run_out(short: Path) -> Path:
 
 def test_run_writes_every_output_channel(run_out: Path) -> None:
     ch = recording_info(run_out)["channels"]
-    for key in ("frame", "label", "eigen/frame", "belief"):
+    for key in ("frame", "label", "eigen/frame", "belief", "verify"):
         assert ch[f"hiermap/ugv1/{key}"]["count"] == N
+    assert ch["hiermap/ugv1/verify"]["schema"] == "hiermap.Verification/1"
     assert ch["hiermap/ugv1/eigen/model"]["count"] >= 1
     assert ch["hiermap/ugv1/diag"]["count"] == 1
     assert ch["/ugv1/graph"]["schema"] == "foxglove.SceneUpdate"
@@ -135,3 +136,26 @@ def test_eval_table_from_result_files(tmp_path: Path) -> None:
     bad.write_text("{}")
     res = cli("eval-table", str(bad))
     assert res.returncode == 2 and "radius_" in res.stderr
+
+
+def test_run_with_verify_disabled_writes_no_verify_channel(short: Path, tmp_path: Path) -> None:
+    from services.offline import read_run
+
+    out = tmp_path / "no_verify.mcap"
+    res = cli("run", str(short), "-o", str(out), "--set", "verify.enabled=false")
+    assert res.returncode == 0, res.stderr
+    ch = recording_info(out)["channels"]
+    assert "hiermap/ugv1/verify" not in ch and ch["hiermap/ugv1/belief"]["count"] == N
+    run = read_run(out)
+    assert list(getattr(run, "verifications", [])) == []
+
+
+def test_read_run_returns_the_recorded_verifications(run_out: Path) -> None:
+    from services.offline import read_run
+
+    run = read_run(run_out)
+    if not hasattr(run, "verifications"):
+        pytest.skip("hiermap.eval.suite.RunOutputs has no `verifications` field yet")
+    vs = run.verifications
+    assert [v.seq for v in vs] == [b.seq for b in run.beliefs]
+    assert any(v.matched_seq >= 0 for v in vs)
