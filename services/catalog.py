@@ -25,7 +25,7 @@ SERVICES: dict[str, tuple[str, str, str | None]] = {
     "segmentation": ("services.segmentation", "SegmentationStage", None),
     "eigenspace": ("services.eigenspace", "EigenspaceStage", None),
     "bayes": ("services.bayes", "BayesStage", None),
-    "verify": ("services.verify", "VerifyStage", None),  # ICP check of the belief, lags if slower
+    "verify": ("services.verify", "VerifyStage", "VerifySettings"),  # ICP check of the belief, lags if slower
     "lcai": ("services.lcai", "LcaiStage", None),
     "recorder": ("services.recorder", "RecorderStage", "RecorderSettings"),
     "uav": ("services.uav", "UavStage", "UavSettings"),

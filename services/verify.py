@@ -8,7 +8,10 @@ outputs equal the offline pipeline's `StepOutput.verification`.
 
 Off the hot path: bayes publishes beliefs at full rate and the ingest's credit window counts
 beliefs only, so a slower verifier lags behind (it queues in its inbox, processes strictly in seq
-order) instead of slowing the frame → belief path; it runs at nice 5 by default. A frame the
+order) instead of slowing the frame → belief path; it runs at nice 5 by default. Its inbox is
+larger than the other stages' (`VerifySettings.queue_size`, 300,000 input samples = 100,000 frames
+of backlog, about 100-300 MB at worst): a full inbox back-pressures zenoh, which would throttle the
+whole pipeline to the verifier's pace. A frame the
 segmenter rejected has no label and no belief: the chains jump over it and the joiner drops it, as
 `run_batch(skip_rejected=True)` does. After kill -9 / restart it re-fetches the three inputs' history
 from seq 0 (services/stage.py), rebuilds the verifier's store by recomputing every seq, and
@@ -28,6 +31,8 @@ import logging
 import time
 from typing import Any
 
+from pydantic import Field
+
 from hiermap.types import NO_NODE
 from schemas import messages as m
 from services.common import VehicleGuard, load_pipeline_config
@@ -35,6 +40,12 @@ from services.settings import ServiceSettings
 from services.stage import Input, StageLogic, StageRuntime
 
 log = logging.getLogger(__name__)
+
+
+class VerifySettings(ServiceSettings):
+    queue_size: int = Field(
+        300_000, ge=16, description="Bounded inbox (3 samples per frame): the backlog verify may trail by."
+    )
 
 
 class VerifyStage(StageLogic):
