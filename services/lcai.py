@@ -8,9 +8,13 @@ origins L̄(s) = dead-reckoned pose at each submap's first frame (anchored at th
 gt_pose when the frame carries one, like GPS at the start; else at 0), x̄_s = ⊖L̄(s−1) ⊕ L̄(s), P_s of
 §4.5.3. Each confirmed own loop event and each new image is a trigger (`services.lcai_worker`):
 a worker (a thread + one child process) optimizes the chain of exactly the frames up to the
-trigger's seq, coalescing triggers that arrive meanwhile. The main loop publishes the result
-(method "lcai", energy, version + 1) on `map/config` at seq = the trigger's seq, preceded by the
-submap clouds on `map/cloud/<id>` (same version). Bad input (`LcaiError`) publishes the
+trigger's seq, coalescing triggers that arrive meanwhile. Optionally (`HIERMAP_LCAI_IDLE_S` = S > 0,
+default 0 = off; the deployed fleet sets 2) a pause of the frame stream is a trigger too: no frame
+for S seconds, the worker idle and frames not optimized yet give a trigger at the last seq, so a
+vehicle without own loop closures (e.g. UGV 2 of the fleet) is still registered to the image, and
+the end of a run is optimized (docs/fleet.md, "Merged map"). The main loop
+publishes the result (method "lcai", energy, version + 1) on `map/config` at seq = the trigger's
+seq, preceded by the submap clouds on `map/cloud/<id>` (same version). Bad input (`LcaiError`) publishes the
 unoptimized chain of the trigger's state and counts `lcai_fallbacks`. Queryable
 `<p>/<v>/query/map` answers the latest optimized configuration (else the latest chain;
 `?method=odometry` for the latest chain), with a JSON attachment naming version, seq, trigger
@@ -25,6 +29,7 @@ import json
 import logging
 import os
 import threading
+import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -44,6 +49,7 @@ from services.stage import Input, StageLogic, StageRuntime
 log = logging.getLogger(__name__)
 CONFIG_ENV = "HIERMAP_LCAI_CONFIG"  # optional JSON/YAML: {"configuration": {...}, "lcai": {...}}
 WORKER_ENV = "HIERMAP_LCAI_WORKER"  # "process" (default: a spawned child) or "thread"
+IDLE_ENV = "HIERMAP_LCAI_IDLE_S"  # seconds without a frame before the stream's end is optimized; 0 = off
 
 
 def load_lcai_configs(path: str | None) -> tuple[Any, Any]:
@@ -99,6 +105,12 @@ class LcaiStage(StageLogic):
         self.counts = {"triggers": 0, "published": 0, "fallbacks": 0, "loops_ignored": 0}
         self.last_ms = 0
         self.worker: LcaiWorker | None = None
+        try:
+            self.idle_s = float(os.environ.get(IDLE_ENV, "0"))
+        except ValueError:
+            raise ConfigError(f"{IDLE_ENV}={os.environ[IDLE_ENV]!r}: give seconds (0 = off)") from None
+        self._last_frame_t = 0.0
+        self._idle_seq = -1  # newest seq an idle trigger was submitted for
 
     @property
     def image(self) -> Any:
@@ -136,6 +148,7 @@ class LcaiStage(StageLogic):
             self.seqs.append(seq)
             self.seq_to_submap[seq] = int(label.submap_id)
             self.last_seq = seq
+        self._last_frame_t = time.monotonic()
         self._release_loops()
         if self.submap_ids and label.submap_id == self.submap_ids[-1]:
             return []
@@ -282,6 +295,11 @@ class LcaiStage(StageLogic):
                 runtime.inbox.put(("image", reply.ok.payload.to_bytes(), str(reply.ok.encoding), None, 0.0))
 
     def idle(self, runtime: StageRuntime) -> None:
+        if (self.idle_s > 0 and self.image_version and self.last_seq > self._idle_seq
+                and time.monotonic() - self._last_frame_t >= self.idle_s
+                and self.worker is not None and self.worker.coalescer.idle):
+            self._idle_seq = self.last_seq  # the stream paused: optimize everything up to here
+            self._submit(Trigger(self.last_seq, self.image_version, "idle"))
         if self.worker is not None:
             while not self.worker.results.empty():
                 self._publish_result(runtime, self.worker.results.get_nowait())
