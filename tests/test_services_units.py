@@ -249,3 +249,39 @@ def test_a_second_signal_inside_the_first_handler_does_not_deadlock() -> None:
     finally:
         for s, h in saved.items():
             signal.signal(s, h)
+
+
+def test_verify_stage_adapter_equals_the_pipeline_and_stays_quiet_when_disabled(tmp_path) -> None:
+    """The verify service's stage object, fed the wire messages of the offline pipeline's frames,
+    labels and beliefs, publishes exactly `StepOutput.verification`; disabled, it publishes nothing."""
+    from pathlib import Path
+
+    from hiermap.pipeline import HierMapper
+    from schemas import messages as m
+    from schemas.keys import Keys
+    from schemas.recording import read_frames
+    from services.verify import VerifySettings, VerifyStage
+
+    rec = Path(__file__).resolve().parents[1] / "recordings" / "aces.mcap"
+    frames = list(read_frames(rec))[:80]
+    mapper = HierMapper()
+    outs = [mapper.step(f) for f in frames]
+    off = tmp_path / "off.json"
+    off.write_text('{"verify": {"enabled": false}}')
+    stage = VerifyStage(VerifySettings(), Keys())
+    quiet = VerifyStage(VerifySettings(pipeline_config=str(off)), Keys())
+    assert set(stage.inputs()) == {"frame", "label", "belief"}
+    assert stage.outputs() == {"verification": Keys().verify}
+    got = []
+    for f, o in zip(frames, outs, strict=True):
+        parts = {"frame": m.Frame.from_core(f), "label": m.Label.from_core(o.label),
+                 "belief": m.Belief.from_core(o.belief)}
+        for stream, msg in parts.items():
+            stage.validate(stream, msg)
+        got += stage.process(f.seq, parts)
+        assert quiet.process(f.seq, parts) == []
+    assert got == [("verification", m.Verification.from_core(o.verification)) for o in outs]
+    assert stage.verified == sum(o.verification.node_id >= 0 for o in outs) > 0
+    assert stage.belief_seq == frames[-1].seq and quiet.enabled is False
+    with pytest.raises(InputError, match="ugv9"):  # another vehicle's belief
+        stage.validate("belief", m.Belief.from_core(outs[0].belief, vehicle="ugv9"))
