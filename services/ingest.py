@@ -5,8 +5,12 @@ the pipeline accepts, `--hz 75` a fixed frame rate. Flow control is a credit win
 `--window` frames may be published beyond the newest belief the bayes stage has sent back, so every
 queue downstream stays bounded and nothing is dropped (back-pressure, not loss). End-to-end latency
 (frame publish → belief received, same clock) is measured here and reported in the diag stream.
-After the last frame is acknowledged the diag counter `done` becomes 1; the process keeps serving
-the frame history (catch-up of restarted stages) until it is stopped.
+A frame is acknowledged by its belief or by a skip marker (`<p>/<v>/skip/<stage>`) from a stage on
+the frame → belief path that dropped it (the segmenter rejected it): such a frame never gets a belief,
+and without the marker `--window` consecutive rejected frames would stall the replay. After every
+frame is acknowledged the diag counter `done` becomes 1; the process keeps serving the frame history
+(catch-up of restarted stages) until it is stopped. On a reconnect to the router, or when a service
+(re)appears, it asks again for the newest belief and the skip markers (what it may have missed).
 
 A restarted ingest replays the recording from its start; downstream drops the seqs it already has.
 """
@@ -30,6 +34,7 @@ from services.settings import ServiceSettings
 from services.stage import StageLogic, StageRuntime
 
 log = logging.getLogger(__name__)
+BELIEF_PATH = ("segmentation", "eigenspace", "bayes")  # a seq one of these drops never gets a belief
 
 
 class IngestSettings(ServiceSettings):
@@ -88,7 +93,10 @@ class IngestStage(StageLogic):
             raise InputError(f"ingest: {settings.replay} holds no frames")
         self.frames = [m.Frame.from_core(f, vehicle=settings.vehicle) for f in frames]
         self.seqs = [f.seq for f in self.frames]
+        self.seq_set = set(self.seqs)
         self.acked = -1  # newest belief seq
+        self.skipped_all: set[int] = set()  # frames a belief-path stage dropped (skip markers)
+        self.skipped_above: set[int] = set()  # ... of those, the ones above `acked`
         self.cond = threading.Condition()
         self.sent_at: dict[int, float] = {}
         self.latency_ms: list[float] = []
@@ -109,16 +117,7 @@ class IngestStage(StageLogic):
                 )
             seq = belief.seq
         except InputError as exc:  # counted and logged; a bad ack can only delay us, never advance us
-            reason = (
-                "schema"
-                if isinstance(exc, wire.WrongSchema)
-                else "invalid"
-                if isinstance(exc, wire.Invalid)
-                else "decode"
-            )
-            with self.cond:
-                self.rejected[reason] = self.rejected.get(reason, 0) + 1
-            log.warning("%s/ingest rejected belief input (%s): %s", self.settings.vehicle, reason, exc)
+            self._reject(exc, "belief")
             return
         now = time.monotonic()
         with self.cond:
@@ -127,17 +126,73 @@ class IngestStage(StageLogic):
                 self.latency_ms.append((now - t) * 1e3)
             if seq > self.acked:
                 self.acked = seq
+                if self.skipped_above:
+                    self.skipped_above = {s for s in self.skipped_above if s > seq}
                 self.cond.notify_all()
+
+    def _reject(self, exc: InputError, what: str) -> None:
+        reason = (
+            "schema"
+            if isinstance(exc, wire.WrongSchema)
+            else "invalid"
+            if isinstance(exc, wire.Invalid)
+            else "decode"
+        )
+        with self.cond:
+            self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        log.warning("%s/ingest rejected %s input (%s): %s", self.settings.vehicle, what, reason, exc)
+
+    def _on_skip(self, sample: zenoh.Sample) -> None:
+        """A skip marker: a stage on the belief path dropped this frame, so release its credit."""
+        service = str(sample.key_expr).rsplit("/", 1)[-1]
+        if service not in BELIEF_PATH:
+            return  # e.g. verify or lcai: off the frame -> belief path, the belief still comes
+        try:
+            marker = wire.decode(sample.payload.to_bytes(), str(sample.encoding), m.Diagnostics)
+            if marker.vehicle != self.settings.vehicle or marker.service != service:
+                raise wire.Invalid(
+                    f"skip marker vehicle={marker.vehicle!r} service={marker.service!r} on {sample.key_expr}"
+                )
+        except InputError as exc:
+            self._reject(exc, "skip")
+            return
+        seq = int(marker.seq)
+        with self.cond:
+            if seq in self.seq_set and seq not in self.skipped_all:
+                self.skipped_all.add(seq)
+                if seq > self.acked:
+                    self.skipped_above.add(seq)
+                self.cond.notify_all()
+
+    def _done_count(self) -> int:
+        """Frames acknowledged: up to the newest belief, plus those dropped above it (call with cond)."""
+        return bisect.bisect_right(self.seqs, self.acked) + len(self.skipped_above)
 
     def setup(self, runtime: StageRuntime) -> None:
         assert runtime.session is not None
         self.runtime = runtime
         self._sub = runtime.session.declare_subscriber(self.keys.belief, self._on_belief)
-        for reply in runtime.session.get(self.keys.belief, timeout=5.0):  # where is the pipeline now?
-            if reply.ok is not None:
-                self._on_belief(reply.ok)
+        self._skip_sub = runtime.session.declare_subscriber(self.keys.skip_all, self._on_skip)
+        self.resync(runtime)
         self._thread = threading.Thread(target=self._publish_all, name="ingest-publish", daemon=True)
         self._thread.start()
+
+    def resync(self, runtime: StageRuntime) -> None:
+        """Where is the pipeline now? The newest belief and every skip marker above it (at start-up,
+        and after a reconnect: beliefs and markers sent while the router was away were lost)."""
+        assert runtime.session is not None
+        for reply in runtime.session.get(self.keys.belief, timeout=5.0):
+            if reply.ok is not None:
+                self._on_belief(reply.ok)
+        replies = runtime.session.get(
+            f"{self.keys.skip_all}?from={self.acked + 1}",
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+            timeout=runtime.settings.catchup_timeout_s,
+        )
+        for reply in replies:
+            if reply.ok is not None:
+                self._on_skip(reply.ok)
 
     def _await_services(self) -> None:
         wanted = [s for s in self.settings.wait_for.split(",") if s]
@@ -151,9 +206,6 @@ class IngestStage(StageLogic):
             if wanted:
                 self.runtime.stop.wait(0.1)
 
-    def _acked_index(self) -> int:
-        return bisect.bisect_right(self.seqs, self.acked) - 1
-
     def _publish_all(self) -> None:
         try:
             self._await_services()
@@ -164,7 +216,7 @@ class IngestStage(StageLogic):
             self.t_first = t0
             for i, frame in enumerate(self.frames):
                 with self.cond:
-                    while i - self._acked_index() > s.window and not self.runtime.stop.is_set():
+                    while i - self._done_count() >= s.window and not self.runtime.stop.is_set():
                         self.cond.wait(0.5)
                 if self.runtime.stop.is_set():
                     return
@@ -180,7 +232,7 @@ class IngestStage(StageLogic):
                 out.put(frame.seq, payload, codec.encoding_string(m.Frame))
                 self.published += 1
             with self.cond:
-                while self.acked < self.seqs[-1] and not self.runtime.stop.is_set():
+                while self._done_count() < len(self.seqs) and not self.runtime.stop.is_set():
                     self.cond.wait(0.5)
             self.replay_ms = int((time.monotonic() - t0) * 1e3)
             self.done = not self.runtime.stop.is_set()
@@ -196,6 +248,7 @@ class IngestStage(StageLogic):
                 frames=len(self.frames),
                 published_frames=self.published,
                 acked=self.acked,
+                skipped_frames=len(self.skipped_all),
                 last_frame_seq=self.seqs[-1],
                 done=int(self.done),
                 replay_ms=getattr(self, "replay_ms", -1),

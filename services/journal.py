@@ -4,7 +4,9 @@
 (`history_max` seqs in memory) and answers queries on the same key: `?from=<seq>;to=<seq>` (range,
 inclusive), `?last=N`, and a plain `get` = the latest value. Each sample carries, as its attachment,
 the previous seq published on that key (`-1` first): the chain `SeqJoiner` uses to detect losses
-and drops. Zenoh separates selector parameters with ';' (`&` is accepted too).
+and drops. Zenoh separates selector parameters with ';' (`&` is accepted too). A put made while
+the router is away is dropped by zenoh but stays in the journal (counted as `published_offline`);
+consumers fetch it back when they resync.
 """
 
 from __future__ import annotations
@@ -60,8 +62,16 @@ def parse_range(params: dict[str, str]) -> tuple[int | None, int | None, int | N
 class Output:
     """A reliable BLOCK publisher that journals what it sends and answers history/latest queries."""
 
-    def __init__(self, session: zenoh.Session, key: str, history_max: int):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        history_max: int,
+        connected: threading.Event | None = None,
+    ):
         self.key = key
+        self.connected = connected  # cleared while the router is away (services/stage.py)
+        self.published_offline = 0  # puts made with no router: dropped by zenoh, kept in the journal
         self.history_max = history_max
         self._journal: dict[int, list[tuple[bytes, str, bytes]]] = {}
         self._lock = threading.Lock()
@@ -83,6 +93,8 @@ class Output:
                 del self._journal[next(iter(self._journal))]
         self._pub.put(payload, encoding=encoding, attachment=attachment)
         self.published += 1
+        if self.connected is not None and not self.connected.is_set():
+            self.published_offline += 1
 
     def select(
         self, first: int | None, last_seq: int | None, newest: int | None

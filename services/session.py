@@ -5,6 +5,15 @@ Precedence (lowest to highest): zenoh defaults, the JSON5 file from `$ZENOH_CONF
 Clients get multicast scouting off and an explicit `connect` endpoint, so the same command works on
 loopback and on a Docker bridge (which carries no multicast). `open_session` turns zenoh's "no router
 reachable" failure into a one-line `TransportError` that names the endpoint and says how to fix it.
+
+Router restarts: a client whose router goes away keeps its session and reconnects on its own (zenoh
+1.10.2, checked here: its subscribers, queryables and liveliness tokens are re-declared), retrying
+every `RECONNECT_RETRY` period (0.2 s doubling to 1 s, instead of zenoh's 1 s doubling to 4 s), so
+every client is back within about a second of the router. Samples published while the router is
+away are dropped, not queued (`put` returns at once even with `CongestionControl.BLOCK`): the
+services recover them from the producers' journals (services/stage.py, resync). Opening a session
+still fails at once when no router is there (`connect/timeout_ms` 0; deployments set -1 in their
+JSON5 file to wait for the router instead).
 """
 
 from __future__ import annotations
@@ -18,6 +27,7 @@ import zenoh
 from hiermap.errors import ConfigError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+RECONNECT_RETRY = {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
 class TransportError(ConfigError):
@@ -53,6 +63,8 @@ def zenoh_config(
         _insert(conf, "mode", mode)
     if not path:
         _insert(conf, "scouting/multicast/enabled", False)
+        if mode == "client":
+            _insert(conf, "connect/retry", RECONNECT_RETRY)
     if connect is None and mode == "client" and not path:
         connect = DEFAULT_ENDPOINT
     if connect:

@@ -10,6 +10,18 @@ Recovery: every `Output` journals what it published and serves it back on its ow
 its history from the start, feeds it through the same path as live samples (duplicates are dropped by
 seq in `SeqJoiner`) and only then declares its liveliness token. Its outputs are recomputed from seq 0
 and republished; downstream drops what it already has. Late joiners get the latest value the same way.
+
+Router restart (resync): zenoh drops what is published while the router is away, and a lost sample
+at the end of a stream is never followed by one that would reveal the broken chain. So the runtime
+resyncs: when its own session reconnects (transport event) and whenever a service of its vehicle
+(re)declares its liveliness token (a producer that reconnected or restarted), it re-fetches every
+catch-up input from the producer's journal — joined inputs from the seq after the last one consumed,
+side inputs from 0 (their handlers drop duplicates) — and calls `StageLogic.resync` for custom
+subscriptions (ingest: beliefs and skip markers). Triggers are debounced by `RESYNC_DEBOUNCE_S`.
+
+Skip markers: a seq whose `process()` raises a `HiermapError` (e.g. `FrameRejected`) publishes a
+`Diagnostics` on `<p>/<v>/skip/<stage>` (journaled like any output), so the ingest can release the
+credit of a frame that will never get a belief.
 """
 
 from __future__ import annotations
@@ -46,6 +58,7 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+RESYNC_DEBOUNCE_S = 0.25  # a router restart brings a burst of reconnects and tokens: one resync
 
 Item = tuple[str, bytes, str, "int | None", float]  # stream, payload, encoding, prev seq, receive time
 
@@ -92,6 +105,9 @@ class StageLogic:
     def setup(self, runtime: StageRuntime) -> None:
         """Declare extra queryables etc. (called once the session is open, before catch-up)."""
 
+    def resync(self, runtime: StageRuntime) -> None:
+        """Re-fetch what custom subscriptions may have missed (after a reconnect / a new token)."""
+
     def idle(self, runtime: StageRuntime) -> None:
         """Called from the main loop between batches (update diag counters, housekeeping)."""
 
@@ -117,6 +133,12 @@ class StageRuntime:
         self._last_diag = 0.0
         self._last_progress = time.monotonic()
         self._last_repair = 0.0
+        self.connected = threading.Event()  # cleared while the router is away
+        self._triggers = 0  # resync triggers seen (callback threads) ...
+        self._triggers_done = 0  # ... and handled (main loop)
+        self._last_trigger = 0.0
+        self._own_token = keys.alive(logic.name)
+        self.skip_output: Output | None = None
 
     # ---- lifecycle -------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -127,19 +149,27 @@ class StageRuntime:
         conf = zenoh_config(connect=s.connect, config_file=s.zenoh_config)
         with open_session(conf) as session:
             self.session = session
+            self.connected.set()
+            self._transport_events = session.info.declare_transport_events_listener(self._on_transport)
             self._diag_pub = session.declare_publisher(
                 self.keys.diag, congestion_control=zenoh.CongestionControl.DROP
             )
             self._diag_q = session.declare_queryable(self.keys.diag, self._on_diag_query)
             for stream, key in self.logic.outputs().items():
-                self.outputs[stream] = Output(session, key, s.history_max)
+                self.outputs[stream] = Output(session, key, s.history_max, self.connected)
+            if any(spec.joined for spec in self._inputs.values()):
+                self.skip_output = Output(
+                    session, self.keys.skip(self.logic.name), s.history_max, self.connected
+                )
+                self.outputs["skip"] = self.skip_output
             subs = [
                 session.declare_subscriber(spec.key, self._callback(stream))
                 for stream, spec in self._inputs.items()
             ]
+            subs.append(session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive))
             self.logic.setup(self)
             self._catch_up()
-            token = session.liveliness().declare_token(self.keys.alive(self.logic.name))
+            token = session.liveliness().declare_token(self._own_token)
             log.info(
                 "%s/%s up (catch-up done, last seq %s)", s.vehicle, self.logic.name, self.joiner.last_seq
             )
@@ -153,6 +183,54 @@ class StageRuntime:
                 for sub in subs:
                     sub.undeclare()
         log.info("%s/%s stopped", s.vehicle, self.logic.name)
+
+    # ---- reconnects and resync ------------------------------------------------------------------
+    def _on_transport(self, event: Any) -> None:
+        """Transport to the router closed (the router died) or opened again (it is back)."""
+        if event.kind == zenoh.SampleKind.DELETE:
+            self.connected.clear()
+            log.warning("%s/%s: lost the router", self.settings.vehicle, self.logic.name)
+            return
+        self.connected.set()
+        self.diag.extra["reconnects"] = self.diag.extra.get("reconnects", 0) + 1
+        log.warning(
+            "%s/%s: reconnected to router %s", self.settings.vehicle, self.logic.name, event.transport.zid
+        )
+        self.trigger_resync()
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT and str(sample.key_expr) != self._own_token:
+            self.trigger_resync()
+
+    def trigger_resync(self) -> None:
+        self._last_trigger = time.monotonic()
+        self._triggers += 1
+
+    def _maybe_resync(self) -> None:
+        """Resync once the triggers have settled (debounced); a trigger during it runs it again."""
+        pending = self._triggers
+        if pending == self._triggers_done or not self.connected.is_set():
+            return
+        if time.monotonic() - self._last_trigger < RESYNC_DEBOUNCE_S:
+            return
+        self._triggers_done = pending
+        self.diag.extra["resyncs"] = self.diag.extra.get("resyncs", 0) + 1
+        joiner = self.joiner
+        done_default = -1 if joiner.last_seq is None else joiner.last_seq
+        for stream, spec in self._inputs.items():
+            if not spec.catch_up:
+                continue
+            first = joiner.chain.get(stream, done_default) + 1 if spec.joined else 0
+            self._feed(stream, self.fetch(spec.key, first), recovered=True)
+        self._drain_ready()
+        self.logic.resync(self)
+
+    def _feed(self, stream: str, items: list[tuple[bytes, str, int | None]], recovered: bool = False) -> None:
+        now = time.monotonic()
+        new = sum(self._accept((stream, payload, encoding, prev, now)) for payload, encoding, prev in items)
+        if recovered and new:
+            self.diag.extra["recovered"] = self.diag.extra.get("recovered", 0) + new
+            log.info("%s/%s: recovered %d samples of %s", self.settings.vehicle, self.logic.name, new, stream)
 
     def _callback(self, stream: str):
         inbox, stop = self.inbox, self.stop
@@ -204,9 +282,7 @@ class StageRuntime:
                     spec.key,
                     first,
                 )
-            now = time.monotonic()
-            for payload, encoding, prev in items:
-                self._accept((stream, payload, encoding, prev, now))
+            self._feed(stream, items, recovered=first > 0)
         self._drain_ready()
 
     def _maybe_repair(self) -> None:
@@ -235,6 +311,7 @@ class StageRuntime:
                 item = self.inbox.get(timeout=0.05)
             except queue.Empty:
                 self.logic.idle(self)
+                self._maybe_resync()
                 self._maybe_repair()
                 self._maybe_diag()
                 continue
@@ -246,9 +323,11 @@ class StageRuntime:
                     break
             self._drain_ready()
             self.logic.idle(self)
+            self._maybe_resync()
             self._maybe_diag()
 
-    def _accept(self, item: Item) -> None:
+    def _accept(self, item: Item) -> bool:
+        """Validate one sample and hand it to the joiner (or `on_side`); True when it was new."""
         stream, payload, encoding, prev, t_recv = item
         spec = self._inputs[stream]
         self.diag.received += 1
@@ -257,20 +336,27 @@ class StageRuntime:
             self.logic.validate(stream, msg)
         except wire.WrongSchema as exc:
             self.diag.reject("schema", str(exc), stream)
-            return
+            return False
         except InputError as exc:
             self.diag.reject("invalid" if isinstance(exc, wire.Invalid) else "decode", str(exc), stream)
-            return
+            return False
         if not spec.joined:
             self._publish_all(self._call(self.logic.on_side, stream, msg))
-            return
+            return True
         seq = int(msg.seq)
         if self.joiner.add(stream, seq, msg, prev):
             self._recv_time.setdefault(seq, t_recv)
+            return True
+        return False
 
     def _drain_ready(self) -> None:
         for seq, parts in self.joiner.pop_ready():
-            outs = self._call(self.logic.process, seq, parts)
+            try:
+                outs = self.logic.process(seq, parts)
+            except HiermapError as exc:
+                self.diag.reject("stage", f"{type(exc).__name__}: {exc}", str(seq))
+                self._publish_skip(seq, parts, "stage")
+                outs = []
             self._publish_all(outs)
             self.diag.processed += 1
             self.diag.last_seq = seq
@@ -285,6 +371,23 @@ class StageRuntime:
         except HiermapError as exc:
             self.diag.reject("stage", f"{type(exc).__name__}: {exc}", str(args[0]))
             return []
+
+    def _publish_skip(self, seq: int, parts: dict[str, Any], reason: str) -> None:
+        """Say that `seq` is dropped here (it gets no output): the ingest releases its credit."""
+        if self.skip_output is None:
+            return
+        from schemas.messages import Diagnostics
+
+        stamp = next((float(p.stamp_s) for p in parts.values() if hasattr(p, "stamp_s")), 0.0)
+        marker = Diagnostics(
+            vehicle=self.settings.vehicle,
+            service=self.logic.name,
+            seq=seq,
+            stamp_s=stamp,
+            rejected={reason: 1},
+        )
+        payload, encoding = wire.encode(marker)
+        self.skip_output.put(seq, payload, encoding)
 
     def _publish_all(self, outs: list[tuple[str, Any]]) -> None:
         for stream, msg in outs:
@@ -306,6 +409,10 @@ class StageRuntime:
                 self.stop.set()
 
     def diag_message(self) -> Any:
+        for stream, out in self.outputs.items():
+            if out.published_offline:
+                self.diag.extra[f"published_offline_{stream}"] = out.published_offline
+        self.diag.extra.setdefault("reconnects", 0)
         return diag_message(self.diag, self.joiner, self.outputs)
 
     def publish_diag(self) -> None:
