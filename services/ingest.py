@@ -9,7 +9,9 @@ A frame is acknowledged by its belief or by a skip marker (`<p>/<v>/skip/<stage>
 the frame → belief path that dropped it (the segmenter rejected it): such a frame never gets a belief,
 and without the marker `--window` consecutive rejected frames would stall the replay. After every
 frame is acknowledged the diag counter `done` becomes 1; the process keeps serving the frame history
-(catch-up of restarted stages) until it is stopped. On a reconnect to the router, or when a service
+(catch-up of restarted stages) until it is stopped. Frames that no stage could accept (invalid on the
+wire, another beam count, a seq out of order) are dropped at load time (`wire_frames`, diag
+`dropped_frames`). On a reconnect to the router, or when a service
 (re)appears, it asks again for the newest belief and the skip markers (what it may have missed).
 
 A restarted ingest replays the recording from its start; downstream drops the seqs it already has.
@@ -80,6 +82,30 @@ def load_frames(settings: IngestSettings) -> list[Any]:
     return list(read_frames(settings.replay))
 
 
+def wire_frames(frames: list[Any], vehicle: str) -> tuple[list[Any], int]:
+    """The frames as wire messages, minus those no stage could accept: not valid on the wire (NaN
+    odometry, ...), another beam count than the first frame's, or a seq not above the previous one.
+    Downstream the guards would reject such a frame before it reaches the joiner, and the next frame's
+    chain would then point at a seq nobody holds (a stall); dropped here, the chain jumps over it and
+    every stage drops it, as `run_batch(skip_rejected=True)` does. Returns (messages, number dropped)."""
+    out: list[Any] = []
+    n_beams: int | None = None
+    for f in frames:
+        try:
+            msg = m.Frame.from_core(f, vehicle=vehicle)
+            beams = int(msg.ranges_m.shape[0])
+            if n_beams is not None and beams != n_beams:
+                raise InputError(f"ranges_m has {beams} beams but the run has {n_beams}")
+            if out and msg.seq <= out[-1].seq:
+                raise InputError(f"seq {msg.seq} is not above the previous frame's {out[-1].seq}")
+        except InputError as exc:
+            log.warning("ingest: frame seq=%s dropped: %s", getattr(f, "seq", "?"), exc)
+            continue
+        n_beams = beams
+        out.append(msg)
+    return out, len(frames) - len(out)
+
+
 class IngestStage(StageLogic):
     name = "ingest"
 
@@ -91,7 +117,9 @@ class IngestStage(StageLogic):
             frames = frames[: settings.limit]
         if not frames:
             raise InputError(f"ingest: {settings.replay} holds no frames")
-        self.frames = [m.Frame.from_core(f, vehicle=settings.vehicle) for f in frames]
+        self.frames, self.dropped = wire_frames(frames, settings.vehicle)
+        if not self.frames:
+            raise InputError(f"ingest: every frame of {settings.replay} is invalid (see the log)")
         self.seqs = [f.seq for f in self.frames]
         self.seq_set = set(self.seqs)
         self.acked = -1  # newest belief seq
@@ -249,6 +277,7 @@ class IngestStage(StageLogic):
                 published_frames=self.published,
                 acked=self.acked,
                 skipped_frames=len(self.skipped_all),
+                dropped_frames=self.dropped,
                 last_frame_seq=self.seqs[-1],
                 done=int(self.done),
                 replay_ms=getattr(self, "replay_ms", -1),

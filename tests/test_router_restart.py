@@ -17,6 +17,7 @@ import pytest
 from services.catalog import PIPELINE
 from services.compare import diff_outputs, recorded_messages
 from services.launcher import System, start_system, wait_port
+from services.observe import collect_status
 
 pytestmark = pytest.mark.zenoh
 REC = str(Path(__file__).resolve().parents[1] / "recordings" / "aces.mcap")
@@ -83,7 +84,8 @@ def test_router_kill_minus_9_and_restart_mid_replay_equals_offline(tmp_path, off
             system.group.check,
         )
         wait_recorded(system, ref)
-        diags = {n: obs.diag[f"ugv1/{n}"].counters for n in SERVICES}
+        status = collect_status(system.session, "hiermap")  # fresh counters, not the last periodic ones
+        diags = {n: status[f"ugv1/{n}"]["diag"].counters for n in SERVICES}
         assert obs.belief_seq["ugv1"] == limit - 1
     offline_puts = {
         n: sum(v for k, v in c.items() if k.startswith("published_offline_")) for n, c in diags.items()
