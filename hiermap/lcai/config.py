@@ -69,10 +69,22 @@ class LcaiConfig(BaseModel):
     crop_margin_m: float = Field(
         40.0, ge=0, description="work on the image around the chain ± this (0 = all)"
     )
-    edge_method: Literal["canny", "gradient"] = Field(
-        "gradient", description="edge map: Canny or |∇I|² (4.39)"
+    edge_method: Literal["auto", "canny", "gradient", "structure"] = Field(
+        "auto",
+        description="edge map: Canny, |∇I|² (4.39), 'structure' = outline of the legend's building grey "
+        "(roadmaps), 'auto' = 'structure' when the legend is known (legend.py), else 'gradient'",
+    )
+    structure_gray: tuple[float, float] | None = Field(
+        None, description="grey band (low, high) of the buildings in a roadmap's legend ('structure')"
     )
     blur_px: float = Field(2.0, ge=0, description="Gaussian blur of the image before edge detection")
+    # on-road term (extension, road.py)
+    road_term: Literal["auto", "on", "off"] = Field(
+        "auto", description="on-road likelihood of the vehicle's path; 'auto' = on when the legend is known"
+    )
+    road_gray: tuple[float, float] | None = Field(None, description="grey band (low, high) of the roads")
+    road_weight: float = Field(1.0, ge=0, description="w_road: weight of the on-road term")
+    road_points: int = Field(16, ge=1, description="path points per submap scored by the on-road term")
     # genetic algorithm
     population: int = Field(150, ge=4)
     generations: int = Field(350, ge=1)

@@ -125,3 +125,16 @@ def with_loops(conf: SubmapConfiguration, loops: np.ndarray) -> SubmapConfigurat
     from dataclasses import replace
 
     return replace(conf, loops=np.asarray(loops, dtype=np.int64).reshape(-1, 2))
+
+
+def submap_paths(
+    frames: Sequence[Frame], labels: Sequence[Label], start_pose: np.ndarray | None = None
+) -> list[np.ndarray]:
+    """Dead-reckoned vehicle positions of each submap's frames in the submap's local frame: n arrays
+    (k_s, 2) metres, submap order as `build_configuration` (for the on-road term, `road.py`)."""
+    if len(frames) != len(labels):
+        raise LcaiError(f"labels: {len(labels)} labels for {len(frames)} frames; pass one label per frame")
+    _, starts = _submap_starts(labels)
+    poses_all = dead_reckon(frames, start_pose)
+    ends = np.concatenate([starts[1:], [len(frames)]])
+    return [relative(poses_all[a], poses_all[a:b])[:, :2] for a, b in zip(starts, ends, strict=True)]

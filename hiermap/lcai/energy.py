@@ -15,6 +15,8 @@
   **Decision (robust loops):** each loop's term is capped at w·loop_trunc² (a truncated quadratic,
   the loop analogue of the outlier floor of eq 4.34), so a wrong loop relation cannot outweigh the
   image; the snake gives a loop beyond the cap zero weight.
+* **Extension (switchable):** E_road, the on-road likelihood of the vehicle's own path (`road.py`),
+  is added to E_ext when `road_cost` is set (roadmaps with a known legend).
 """
 
 from __future__ import annotations
@@ -51,6 +53,11 @@ class EnergyModel:
     loop_cap: float = np.inf
     start_pose: np.ndarray | None = None
     start_info: np.ndarray | None = None
+    road_cost: np.ndarray | None = None  # (H, W) float32 on-road cost (road.py), None = no road term
+    road_samples: np.ndarray | None = None  # (n, K, 2) local path points
+    road_mask: np.ndarray | None = None  # (n,)
+    road_weight: float = 1.0
+    road_force: np.ndarray | None = None  # (H, W, 2) unit force towards the road, pixel axes (snake)
 
     def external(self, poses: np.ndarray, exact: bool = True) -> np.ndarray:
         """E_ext for poses (..., n, 3) -> (...). exact: bilinear cost, else nearest pixel (GA)."""
@@ -60,7 +67,24 @@ class EnergyModel:
             c = bilinear(self.cost, uv, outside=self.outside_cost)
         else:
             c = nearest(self.cost, uv, outside=self.outside_cost)
-        return np.sum(c.sum(axis=-1) * self.sample_mask, axis=-1)
+        return np.sum(c.sum(axis=-1) * self.sample_mask, axis=-1) + self.road(poses, exact)
+
+    def road(self, poses: np.ndarray, exact: bool = True) -> np.ndarray:
+        """E_road (road.py) for poses (..., n, 3) -> (...); zero without a road term."""
+        if self.road_cost is None or self.road_samples is None or self.road_mask is None:
+            return np.zeros(poses.shape[:-2])
+        uv = world_to_pixel(self.image, transform_points(poses, self.road_samples))
+        look = bilinear if exact else nearest
+        c = look(self.road_cost, uv, outside=self.outside_cost)
+        return self.road_weight * np.sum(c.sum(axis=-1) * self.road_mask, axis=-1)
+
+    def submap_road(self, s: int, poses_s: np.ndarray) -> np.ndarray:
+        """E_road of submap s alone at candidate poses (..., 3) -> (...) (nearest pixel; GA init)."""
+        if self.road_cost is None or self.road_samples is None or self.road_mask is None:
+            return np.zeros(poses_s.shape[:-1])
+        uv = world_to_pixel(self.image, transform_points(poses_s, self.road_samples[s]))
+        c = nearest(self.road_cost, uv, outside=self.outside_cost)
+        return self.road_weight * c.sum(axis=-1) * self.road_mask[s]
 
     def per_submap_external(self, poses: np.ndarray) -> np.ndarray:
         """f(L(s), M_s) for poses (n, 3) -> (n,)."""
@@ -111,7 +135,10 @@ class EnergyModel:
         e_ext = float(self.external(poses))
         e_m = float(self.mapping(poses))
         c = float(self.loop(poses) + self.start(poses))
-        return {"E": e_ext + self.epsilon * e_m + c, "E_ext": e_ext, "E_M": e_m, "C": c}
+        out = {"E": e_ext + self.epsilon * e_m + c, "E_ext": e_ext, "E_M": e_m, "C": c}
+        if self.road_cost is not None:
+            out["E_road"] = float(self.road(poses))  # included in E_ext
+        return out
 
 
 def sample_clouds(clouds: list[np.ndarray], n_points: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

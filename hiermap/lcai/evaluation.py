@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hiermap.lcai.config import ConfigurationConfig, LcaiConfig, LcaiError
-from hiermap.lcai.configuration import build_configuration, ground_truth_origins, with_loops
+from hiermap.lcai.configuration import build_configuration, ground_truth_origins, submap_paths, with_loops
 from hiermap.lcai.optimize import LcaiResult, optimize
 from hiermap.lcai.peers import PeerConfig, kummerle, mapping_only
 from hiermap.lcai.poses import wrap_angle
@@ -130,12 +130,16 @@ def evaluate(
     """Run every method on one run; frames must carry gt_pose. The chain is anchored at the first
     frame's ground-truth pose (the known start, thesis L(0)); nothing else reads ground truth."""
     cfg = cfg or LcaiConfig()
+    if peer_cfg is None:  # the Kümmerle peer registers to the same kind of edges as LCAI
+        peer_edges = cfg.edge_method if cfg.edge_method in ("auto", "structure") else "canny"
+        peer_cfg = PeerConfig(edge_method=peer_edges, structure_gray=cfg.structure_gray)
     if not frames or frames[0].gt_pose is None:
         raise LcaiError("frames: evaluation needs frames with gt_pose (ground truth)")
     bad = [k for k in methods if k not in METHODS]
     if bad:
         raise LcaiError(f"methods: unknown {bad}; choose from {list(METHODS)}")
     conf, clouds = build_configuration(frames, labels, conf_cfg, start_pose=frames[0].gt_pose)
+    paths = submap_paths(frames, labels, start_pose=frames[0].gt_pose)
     gt = ground_truth_origins(frames, labels)
     if loops is None:
         loops = loop_pairs_from_ground_truth(frames, labels)
@@ -149,7 +153,7 @@ def evaluate(
 
     put("odometry", conf.poses, 0.0)
     t = time.perf_counter()
-    lcai = optimize(conf, clouds, image, cfg)
+    lcai = optimize(conf, clouds, image, cfg, paths=paths)
     t_lcai = time.perf_counter() - t
     z = lcai.loop_rel
     conf = with_loops(conf, lcai.loops_used)  # the peers get the same (overlap-checked) loops
@@ -162,7 +166,8 @@ def evaluate(
         put("kummerle", pk, time.perf_counter() - t, n_priors=n_priors)
     if "appearance_only" in methods:
         t = time.perf_counter()
-        app = optimize(conf, clouds, image, cfg.model_copy(update={"epsilon": 0.0, "loop_weight": 0.0}))
+        app_cfg = cfg.model_copy(update={"epsilon": 0.0, "loop_weight": 0.0})
+        app = optimize(conf, clouds, image, app_cfg, paths=paths)
         put("appearance_only", app.final.poses, time.perf_counter() - t)
     if "lcai_ga" in methods and lcai.after_ga is not None:
         put("lcai_ga", lcai.after_ga.poses, lcai.seconds.get("prepare", 0.0) + lcai.seconds.get("ga", 0.0))

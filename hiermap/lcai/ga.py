@@ -100,7 +100,7 @@ class GeneticAlgorithm:
                 mcost = np.einsum("pki,ij,pkj->pk", off, model.info[s - 1], off)
             uv = world_to_pixel(model.image, transform_points(L, model.samples[s]))
             f = nearest(model.cost, uv, model.outside_cost).sum(-1) * model.sample_mask[s]
-            score = f + model.epsilon * mcost
+            score = f + model.submap_road(s, L) + model.epsilon * mcost
             w = np.exp(-(score - score.min(1, keepdims=True)) / cfg.ga_init_temperature)
             cum = np.cumsum(w / w.sum(1, keepdims=True), axis=1)
             pick = np.minimum((cum < rng.random((P, 1))).sum(1), K - 1)

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from hiermap.lcai.config import LcaiError
+from hiermap.lcai.legend import facade_edges
 from hiermap.types import GeoImage
 
 
@@ -138,7 +139,10 @@ def _canny(gray: np.ndarray) -> np.ndarray:
 
 
 def edge_map(
-    image: GeoImage, method: str = "gradient", blur_px: float = 3.0
+    image: GeoImage,
+    method: str = "gradient",
+    blur_px: float = 3.0,
+    structure_band: tuple[float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Edges of I: (thin edge pixels (H, W) bool, f (H, W) float64 in [0, 1], high at edges).
 
@@ -147,7 +151,17 @@ def edge_map(
     from the gradient distribution (high = max(90th percentile, 0.3 × max), low = 0.4 × high): only
     the strongest structure (road borders, building outlines) survives, not vegetation texture.
     f (for the GVF): "gradient" = |∇I|² normalized (eq 4.39), "canny" = the Canny pixels blurred by 1 pixel.
+    "structure" (roadmaps, `legend.py`): the thin edges are the outline of the pixels whose grey level
+    is in `structure_band` (the buildings of the legend: the facades), f = that outline blurred by 1 pixel.
     """
+    if method == "structure":
+        if structure_band is None:
+            raise LcaiError(
+                "edge_method='structure' needs structure_gray=(low, high), the buildings' grey band"
+            )
+        edges = facade_edges(image, structure_band)
+        f = cv2.GaussianBlur(edges.astype(np.float32), (0, 0), 1.0).astype(np.float64)
+        return edges, f / f.max()
     gray = to_gray(image)
     if blur_px > 0:
         gray = cv2.GaussianBlur(gray, (0, 0), blur_px)
@@ -158,7 +172,7 @@ def edge_map(
         gy, gx = np.gradient(gray.astype(np.float64))
         f = gx * gx + gy * gy
     else:
-        raise LcaiError(f"edge_method={method!r}: use 'canny' or 'gradient'")
+        raise LcaiError(f"edge_method={method!r}: use 'canny', 'gradient' or 'structure'")
     fmax = f.max()
     if fmax <= 0 or not edges.any():
         raise LcaiError("image.pixels: no edges found; the image carries no structure to match")

@@ -25,8 +25,10 @@ from hiermap.lcai.image import (
     match_cost_image,
     validate_image,
 )
+from hiermap.lcai.legend import resolve_edge_method
 from hiermap.lcai.poses import relative, transform_points
 from hiermap.lcai.register import loop_relation
+from hiermap.lcai.road import path_samples, road_cost_and_force, road_gray
 from hiermap.lcai.snake import Snake
 from hiermap.lcai.validate import coverage, loop_indices, validate_problem
 from hiermap.types import GeoImage, SubmapConfiguration
@@ -79,11 +81,15 @@ def build_model(
     image: GeoImage,
     cfg: LcaiConfig,
     loop_rel: np.ndarray | None = None,
+    paths: list[np.ndarray] | None = None,
 ) -> tuple[EnergyModel, np.ndarray, np.ndarray]:
-    """Energy model of a validated problem, edge map f (H, W) for the GVF, edge distance (H, W) pixels."""
+    """Energy model of a validated problem, edge map f (H, W) for the GVF, edge distance (H, W) pixels.
+
+    paths: n arrays (k_s, 2), the vehicle's path in each submap's frame, for the on-road term."""
     loop_idx = loop_indices(config)
     poses0 = np.asarray(config.poses, dtype=float)
-    edges, f = edge_map(image, cfg.edge_method, cfg.blur_px)
+    method, band = resolve_edge_method(image, cfg.edge_method, cfg.structure_gray, "gradient")
+    edges, f = edge_map(image, method, cfg.blur_px, band)
     dist = distance_px(edges)
     cost = match_cost_image(dist, cfg.sigma_px, cfg.outlier_ratio)
     outside = float(-np.log(cfg.outlier_ratio))
@@ -125,6 +131,15 @@ def build_model(
         / np.array([cfg.loop_sigma_m**2, cfg.loop_sigma_m**2, cfg.loop_sigma_rad**2]),
     )
     model.loop_cap = float(cfg.loop_weight * cfg.loop_trunc**2)
+    band = cfg.road_gray if cfg.road_gray is not None else road_gray(image)
+    if cfg.road_term == "on" and band is None:
+        raise LcaiError("road_term='on': the image's legend is unknown; pass road_gray=(low, high)")
+    if cfg.road_term != "off" and band is not None and paths is not None and cfg.road_weight > 0:
+        if len(paths) != poses0.shape[0]:
+            raise LcaiError(f"paths: {len(paths)} paths for {poses0.shape[0]} submaps; pass one per submap")
+        model.road_cost, model.road_force = road_cost_and_force(image, band, cfg.sigma_px, cfg.outlier_ratio)
+        model.road_samples, model.road_mask = path_samples(paths, cfg.road_points)
+        model.road_weight = cfg.road_weight
     if cfg.start_sigma_m > 0:
         model.start_pose = poses0[0].copy()
         model.start_info = 1.0 / np.array(
@@ -139,12 +154,15 @@ def optimize(
     image: GeoImage,
     cfg: LcaiConfig | None = None,
     loop_rel: np.ndarray | None = None,
+    paths: list[np.ndarray] | None = None,
 ) -> LcaiResult:
     """Register the submap chain to the image: GA (§4.3) then GVF snake (§4.4).
 
     config: poses (n, 3) odometry origins L̄ in the image's world frame, rel (n-1, 3), rel_cov
     (n-1, 3, 3), loops (m, 2) submap ids. clouds: n arrays (k_s, 2) metres in each submap's frame.
     loop_rel: optional (m, 3) relation z_ij = ⊖L(i) ⊕ L(j) per loop; default per cfg.loop_relation.
+    paths: optional n arrays (k_s, 2), the dead-reckoned path in each submap's frame
+    (`configuration.submap_paths`), for the on-road term (`road.py`, cfg.road_term).
     """
     cfg = cfg or LcaiConfig()
     t_start = time.perf_counter()
@@ -188,7 +206,7 @@ def optimize(
             [transform_points(poses0[s], c) for s, c in enumerate(clouds) if c.shape[0]]
         )
         image = crop_to(image, np.concatenate([world_pts, poses0[:, :2]]), cfg.crop_margin_m)
-    model, f, dist = build_model(config, clouds, image, cfg, loop_rel)
+    model, f, dist = build_model(config, clouds, image, cfg, loop_rel, paths)
     z = model.loop_rel
     seconds["prepare"] = time.perf_counter() - t
     parts = {"odometry": model.parts(poses0)}
@@ -221,7 +239,7 @@ def optimize(
         seconds["gvf"] = time.perf_counter() - t
         t = time.perf_counter()
         pts, pmask = _padded(clouds, 4 * cfg.n_points, cfg.seed + 1)
-        sn = Snake(model, field_px, pts, pmask, cfg).run(poses)
+        sn = Snake(model, field_px, pts, pmask, cfg, model.road_force).run(poses)
         seconds["snake"] = time.perf_counter() - t
         poses, snake_E, snake_it = sn.poses, sn.energies, sn.iterations
     if not np.all(np.isfinite(poses)):

@@ -16,6 +16,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from hiermap.lcai.config import LcaiError
+from hiermap.lcai.legend import resolve_edge_method
 from hiermap.lcai.register import fine_steps, image_cost, register_to_cost
 from hiermap.types import GeoImage, SubmapConfiguration
 
@@ -34,7 +35,10 @@ class PeerConfig(BaseModel):
     prior_sigma_rad: float = Field(0.03, gt=0)
     sigma_px: float = 1.5
     outlier_ratio: float = 0.2
-    edge_method: str = "canny"
+    edge_method: str = Field(
+        "auto", description="Kümmerle: edge map as LcaiConfig.edge_method; 'auto' falls back to 'canny'"
+    )
+    structure_gray: tuple[float, float] | None = None
     blur_px: float = 2.0
 
 
@@ -123,7 +127,8 @@ def kummerle(
     """Pose graph + image-registration priors: poses (n, 3) and the number of priors used."""
     cfg = cfg or PeerConfig()
     base = pose_graph(config, loop_rel, cfg)
-    cost = image_cost(image, cfg.edge_method, cfg.blur_px, cfg.sigma_px, cfg.outlier_ratio)
+    method, band = resolve_edge_method(image, cfg.edge_method, cfg.structure_gray, "canny")
+    cost = image_cost(image, method, cfg.blur_px, cfg.sigma_px, cfg.outlier_ratio, band)
     outside = float(-np.log(cfg.outlier_ratio))
     levels = fine_steps(image, cfg.register_window_m)
     priors = []

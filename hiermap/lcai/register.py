@@ -83,7 +83,14 @@ def loop_relation(
     return relative(np.zeros(3), z), c
 
 
-def image_cost(image: GeoImage, method: str, blur_px: float, sigma_px: float, outlier: float) -> np.ndarray:
+def image_cost(
+    image: GeoImage,
+    method: str,
+    blur_px: float,
+    sigma_px: float,
+    outlier: float,
+    structure_band: tuple[float, float] | None = None,
+) -> np.ndarray:
     """Match-cost image of `image` (helper for peers)."""
-    edges, _ = edge_map(image, method, blur_px)
+    edges, _ = edge_map(image, method, blur_px, structure_band)
     return match_cost_image(distance_px(edges), sigma_px, outlier)

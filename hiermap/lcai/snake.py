@@ -75,9 +75,16 @@ class Snake:
     """GVF snake over the chain; `run(poses)` refines (n, 3) poses."""
 
     def __init__(
-        self, model: EnergyModel, field_px: np.ndarray, points: np.ndarray, mask: np.ndarray, cfg: LcaiConfig
+        self,
+        model: EnergyModel,
+        field_px: np.ndarray,
+        points: np.ndarray,
+        mask: np.ndarray,
+        cfg: LcaiConfig,
+        road_force_px: np.ndarray | None = None,
     ) -> None:
-        """field_px: GVF (H, W, 2) in pixel axes; points: (n, K, 2) local points; mask: (n, K) valid."""
+        """field_px: GVF (H, W, 2) in pixel axes; points: (n, K, 2) local points; mask: (n, K) valid.
+        road_force_px: (H, W, 2) unit force towards the road (road.py) on the model's path points."""
         self.model = model
         self.field = field_px
         self.points = points
@@ -85,20 +92,27 @@ class Snake:
         self.cfg = cfg
         mag = np.linalg.norm(field_px, axis=-1)
         self.kappa = 1e-3 * float(mag.max()) + 1e-12
+        self.road_force = road_force_px if model.road_samples is not None else None
 
-    def _step(self, poses: np.ndarray, step: float = 1.0) -> np.ndarray:
+    def _external(
+        self, poses: np.ndarray, field: np.ndarray, points: np.ndarray, mask: np.ndarray, step: float,
+        kappa: float, weight: float, off_field_free: bool = False,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Image stiffness K (n, 3, 3) and generalized force Σ JᵀF/σ² (n, 3) of points in a field.
+        off_field_free: points where the field is zero (on the road) add no stiffness either."""
         cfg, img = self.cfg, self.model.image
         n = poses.shape[0]
         m = img.m_per_px
         sigma2 = (cfg.sigma_px * m) ** 2
-        q = transform_points(poses, self.points)  # (n, K, 2) world
-        V = bilinear(self.field, world_to_pixel(img, q), outside=0.0)  # (n, K, 2) pixel axes
-        Vh = V / np.sqrt(np.sum(V * V, axis=-1, keepdims=True) + self.kappa**2)
-        F = pixel_dir_to_world(img, Vh) * (step * cfg.snake_step_px * m) * self.mask[..., None]
+        q = transform_points(poses, points)  # (n, K, 2) world
+        V = bilinear(field, world_to_pixel(img, q), outside=0.0)  # (n, K, 2) pixel axes
+        Vh = V / np.sqrt(np.sum(V * V, axis=-1, keepdims=True) + kappa**2)
+        if off_field_free:
+            mask = mask * (np.sum(V * V, axis=-1) > 0.25)
+        F = pixel_dir_to_world(img, Vh) * (step * cfg.snake_step_px * m) * mask[..., None]
         rq = q - poses[:, None, :2]
         perp = np.stack([-rq[..., 1], rq[..., 0]], axis=-1)
-        w = self.mask / sigma2
-        # external: K and Σ JᵀF
+        w = weight * mask / sigma2
         K = np.zeros((n, 3, 3))
         K[:, 0, 0] = K[:, 1, 1] = w.sum(1)
         K[:, 0, 2] = K[:, 2, 0] = np.sum(w * perp[..., 0], 1)
@@ -108,6 +122,20 @@ class Snake:
         f[:, :2] = np.sum(w[..., None] * F, 1)
         if cfg.snake_torque:
             f[:, 2] = np.sum(w * np.sum(perp * F, -1), 1)
+        return K, f
+
+    def _step(self, poses: np.ndarray, step: float = 1.0) -> np.ndarray:
+        n = poses.shape[0]
+        # external: K and Σ JᵀF (facade points in the GVF, path points towards the road)
+        K, f = self._external(poses, self.field, self.points, self.mask, step, self.kappa, 1.0)
+        md = self.model
+        if self.road_force is not None and md.road_samples is not None and md.road_mask is not None:
+            rmask = np.broadcast_to(md.road_mask[:, None], md.road_samples.shape[:2])
+            Kr, fr = self._external(
+                poses, self.road_force, md.road_samples, rmask, step, 1e-3, md.road_weight,
+                off_field_free=True,
+            )
+            K, f = K + Kr, f + fr
         K[:, [0, 1, 2], [0, 1, 2]] += 1e-9
         # internal: ε·E_M and C, Gauss–Newton blocks
         H = np.zeros((n, n, 3, 3))
