@@ -48,10 +48,13 @@ def offline_fps(recording: str, limit: int | None, verify: bool = True) -> dict[
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def distributed(recording: str, args: list[str], timeout_s: float = 600.0) -> dict[str, Any]:
-    with start_system(["ugv1"]) as system:
+def distributed(
+    recording: str, args: list[str], timeout_s: float = 600.0, services: tuple[str, ...] = PIPELINE
+) -> dict[str, Any]:
+    """One replay through router + `services` (default: the whole pipeline) + ingest `args`."""
+    with start_system(["ugv1"], services=services) as system:
         system.start_service(
-            "ingest", "ugv1", ["--replay", recording, "--wait-for", ",".join(PIPELINE), *args]
+            "ingest", "ugv1", ["--replay", recording, "--wait-for", ",".join(services), *args]
         )
         obs = system.observer
         obs.wait_for(
@@ -70,7 +73,7 @@ def distributed(recording: str, args: list[str], timeout_s: float = 600.0) -> di
             "latency_max_ms": d.latency_max_ms,
             "latency_count": d.latency_count,
         }
-        if "verify" in PIPELINE:
+        if "verify" in services:
             result["verify"] = verify_figures(system, int(d.counters["last_frame_seq"]), frames, timeout_s)
         return result
 

@@ -31,8 +31,9 @@ SERVICES: dict[str, tuple[str, str, str | None]] = {
     "uav": ("services.uav", "UavStage", "UavSettings"),
     "crossloc": ("services.crossloc", "CrossLocStage", "CrossLocSettings"),  # fleet: in a peer's map
 }
-# Services off the frame → belief path yield the CPU to it (2 shared cores): lower priority.
-DEFAULT_NICE = {"recorder": 5, "lcai": 5, "uav": 5, "verify": 5}
+# Services off the frame → belief path yield the CPU to it (2 shared cores): lower priority; verify
+# (~2-5 ms of ICP per frame, more than the whole frame → belief path) the most.
+DEFAULT_NICE = {"recorder": 5, "lcai": 5, "uav": 5, "verify": 10}
 PIPELINE = ("segmentation", "eigenspace", "bayes", "verify", "lcai", "recorder")  # started before ingest
 
 
