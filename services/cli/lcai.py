@@ -113,6 +113,22 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="GA seed."),
         population: int = typer.Option(150, "--population", min=4, help="GA population (thesis 150)."),
         generations: int = typer.Option(350, "--generations", min=1, help="GA generations (thesis 350)."),
+        edge_method: str = typer.Option(
+            "auto",
+            "--edge-method",
+            help="auto | canny | gradient | structure. structure = outline of the roadmap legend's "
+            "building grey (the facades); auto = structure for a known legend (hiermap's OSM roadmaps), "
+            "else gradient.",
+        ),
+        structure_gray: str | None = typer.Option(
+            None, "--structure-gray", help="'low,high' grey band of the buildings (another roadmap's legend)."
+        ),
+        road_term: str = typer.Option(
+            "auto", "--road-term", help="auto | on | off: the on-road likelihood of the vehicle's path."
+        ),
+        snake_iterations: int = typer.Option(
+            100, "--snake-iterations", min=0, help="Most snake iterations (stops earlier at balance)."
+        ),
     ) -> None:
         from rich.progress import Progress
 
@@ -124,6 +140,18 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
         if loops not in ("auto", "events", "truth"):
             raise ConfigError(f"--loops={loops!r}: use auto, events or truth")
+        if edge_method not in ("auto", "canny", "gradient", "structure"):
+            raise ConfigError(f"--edge-method={edge_method!r}: use auto, canny, gradient or structure")
+        if road_term not in ("auto", "on", "off"):
+            raise ConfigError(f"--road-term={road_term!r}: use auto, on or off")
+        band = None
+        if structure_gray is not None:
+            try:
+                band = tuple(float(v) for v in structure_gray.split(","))
+            except ValueError:
+                raise ConfigError(f"--structure-gray={structure_gray!r}: two numbers 'low,high'") from None
+            if len(band) != 2:
+                raise ConfigError(f"--structure-gray={structure_gray!r}: two numbers 'low,high'")
         with Progress(transient=True) as bar:
             task = bar.add_task("reading frames", total=None)
             frames = []
@@ -172,7 +200,11 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                 pairs = loop_pairs_from_ground_truth(frames, labels)
                 source = "truth"
             bar.update(task, description=f"LCAI + peers on {labels[-1].submap_id + 1} submaps")
-            cfg = LcaiConfig(epsilon=epsilon, seed=seed, population=population, generations=generations)
+            cfg = LcaiConfig(
+                epsilon=epsilon, seed=seed, population=population, generations=generations,
+                edge_method=edge_method, structure_gray=band, road_term=road_term,
+                snake_iterations=snake_iterations,
+            )
             ev = evaluate(frames, labels, image, cfg, loops=pairs)
         rows = [
             {"method": k, "rms_m": r.rms_m, "rms_px": r.rms_m / image.m_per_px, "seconds": r.seconds}
