@@ -126,8 +126,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         road_term: str = typer.Option(
             "auto", "--road-term", help="auto | on | off: the on-road likelihood of the vehicle's path."
         ),
-        snake_iterations: int = typer.Option(
-            100, "--snake-iterations", min=0, help="Most snake iterations (stops earlier at balance)."
+        snake_iterations: int | None = typer.Option(
+            None, "--snake-iterations", min=0, help="Most snake iterations (default 30; stops at balance)."
         ),
     ) -> None:
         from rich.progress import Progress
@@ -203,7 +203,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             cfg = LcaiConfig(
                 epsilon=epsilon, seed=seed, population=population, generations=generations,
                 edge_method=edge_method, structure_gray=band, road_term=road_term,
-                snake_iterations=snake_iterations,
+                **({} if snake_iterations is None else {"snake_iterations": snake_iterations}),
             )
             ev = evaluate(frames, labels, image, cfg, loops=pairs)
         rows = [
