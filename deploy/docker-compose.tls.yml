@@ -103,3 +103,8 @@ services:
     environment:
       ZENOH_CONFIG: /etc/zenoh/tls/operator.json5
     volumes: *certs
+
+  operator-check:
+    environment:
+      ZENOH_CONFIG: /etc/zenoh/tls/operator.json5
+    volumes: *certs

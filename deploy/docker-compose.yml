@@ -1,8 +1,12 @@
 # hiermap fleet: one Zenoh router, one UAV, two UGVs, each stage its own container.
 #
-#   docker compose -f deploy/docker-compose.yml up --build --exit-code-from ugv2-ingest
+#   docker compose -f deploy/docker-compose.yml up --build --exit-code-from operator-check
 #   docker compose -f deploy/docker-compose.yml run --rm operator status      # who is alive
 #   hiermap compose-run deploy/docker-compose.yml --timeout 300               # same, no Docker
+#
+# Both UGVs replay recordings/fleet.mcap (two routes in one simulated world: UGV 2 drives part of
+# UGV 1's roads after UGV 1 mapped them); operator-check is the scenario's check (it exits 0 once
+# UGV 2 relocalized in UGV 1's map and both maps are registered to the UAV image; docs/fleet.md).
 #
 # Every container gets its Zenoh client config from ZENOH_CONFIG (deploy/zenoh/<role>.json5:
 # explicit router endpoint, no multicast, user/password of its role); the router enforces the
@@ -11,8 +15,10 @@ name: hiermap
 
 x-hiermap:
   # read by `hiermap compose-run` only (docker compose ignores x- keys): the participant whose
-  # credentials observe the scenario (beliefs for the last replayed frame of every vehicle)
+  # credentials observe the scenario (beliefs for the last replayed frame of every vehicle);
+  # the run is complete only once every check service has also exited 0
   observer: operator
+  checks: [operator-check]
 
 x-service: &service
   image: hiermap:0.1.0
@@ -37,6 +43,9 @@ x-ugv1: &ugv1
 x-ugv2: &ugv2
   ZENOH_CONFIG: /etc/zenoh/ugv2.json5
   HIERMAP_CONNECT: tcp/router:7447
+# lcai also optimizes when the frame stream pauses (the end of a replay, a vehicle without own loop
+# closures): every vehicle's map ends up registered to the UAV image
+x-lcai-idle: &lcai_idle "2"
 
 x-mounts: &mounts
   - ./zenoh:/etc/zenoh:ro
@@ -57,7 +66,7 @@ services:
   uav1:
     <<: *service
     # the georeferenced top view of the recording's world, cached for late joiners
-    command: ["service", "uav", "--vehicle", "uav1", "--recording", "${UAV_RECORDING:-/recordings/jungle.mcap}"]
+    command: ["service", "uav", "--vehicle", "uav1", "--recording", "${UAV_RECORDING:-/recordings/fleet.mcap}"]
     environment:
       ZENOH_CONFIG: /etc/zenoh/uav1.json5
       HIERMAP_CONNECT: tcp/router:7447
@@ -94,7 +103,9 @@ services:
   ugv1-lcai:
     <<: *service
     command: ["service", "lcai", "--vehicle", "ugv1"]
-    environment: *ugv1
+    environment:
+      <<: *ugv1
+      HIERMAP_LCAI_IDLE_S: *lcai_idle
     volumes: *mounts
     healthcheck:
       <<: *health
@@ -118,7 +129,7 @@ services:
       - --vehicle
       - ugv1
       - --replay
-      - ${UGV1_RECORDING:-/recordings/jungle.mcap}
+      - ${UGV1_RECORDING:-/recordings/fleet.mcap}
       - --wait-for
       - segmentation,eigenspace,bayes,lcai,recorder
     environment: *ugv1
@@ -163,7 +174,9 @@ services:
   ugv2-lcai:
     <<: *service
     command: ["service", "lcai", "--vehicle", "ugv2"]
-    environment: *ugv2
+    environment:
+      <<: *ugv2
+      HIERMAP_LCAI_IDLE_S: *lcai_idle
     volumes: *mounts
     healthcheck:
       <<: *health
@@ -193,7 +206,7 @@ services:
       - --vehicle
       - ugv2
       - --replay
-      - ${UGV2_RECORDING:-/recordings/jungle.mcap}
+      - ${UGV2_RECORDING:-/recordings/fleet.mcap}
       - --wait-for
       - segmentation,eigenspace,bayes,lcai,recorder
     environment: *ugv2
@@ -209,6 +222,35 @@ services:
       ugv2-lcai: {condition: service_healthy}
       ugv2-recorder: {condition: service_healthy}
       uav1: {condition: service_healthy}
+
+  # ---------------------------------------------------------------- the scenario's check
+  operator-check:
+    <<: *service
+    # as the operator: both vehicles answer `query node`, UGV 2 confirmed a cross loop naming a
+    # submap of UGV 1's map, both maps are registered to the UAV image up to their last frame;
+    # exit 0 then (the merged map is in the journals volume), exit 2 naming what is unmet
+    restart: "no"
+    command:
+      - fleet-map
+      - --vehicles
+      - ugv1,ugv2
+      - --cross
+      - ugv2:ugv1
+      - --common-frame
+      - --done
+      - --wait
+      - ${FLEET_CHECK_WAIT_S:-600}
+      - --json
+      - /var/lib/hiermap/fleet-map.json
+    healthcheck:
+      disable: true
+    environment:
+      ZENOH_CONFIG: /etc/zenoh/operator.json5
+    volumes: *mounts
+    depends_on:
+      router: {condition: service_started}
+      ugv1-ingest: {condition: service_started}
+      ugv2-ingest: {condition: service_started}
 
   # ---------------------------------------------------------------- operator side (on demand)
   operator:

@@ -64,6 +64,13 @@ class Supervisor:
         self.procs: dict[str, Any] = {}
         self.exit_codes: dict[str, int | None] = {}
         self.restarts: dict[str, int] = {p.name: 0 for p in plans}
+        # healthchecks run in background probes, one at a time per service, all services at once;
+        # a process found healthy stays healthy until it is restarted (compose's health state)
+        self._healthy: dict[str, Any] = {}  # name -> the Popen found healthy
+        self._probing: dict[str, threading.Thread] = {}
+        self._probes: set[Any] = set()  # running healthcheck processes (killed at stop_all)
+        self._probe_lock = threading.Lock()
+        self._stopping = False
 
     def _start(self, name: str) -> None:
         plan = self.plans[name]
@@ -93,15 +100,35 @@ class Supervisor:
         if condition == "service_completed_successfully":
             return proc.poll() == 0
         if condition == "service_healthy" and self.plans[dep].healthcheck:
-            plan = self.plans[dep]
-            try:
-                done = subprocess.run(
-                    plan.healthcheck, env=plan.env, cwd=plan.cwd, capture_output=True, timeout=30
-                )
-            except subprocess.TimeoutExpired:
-                return False
-            return done.returncode == 0
+            if self._healthy.get(dep) is proc:
+                return True
+            probe = self._probing.get(dep)
+            if probe is None or not probe.is_alive():
+                self._probing[dep] = threading.Thread(target=self._probe, args=(dep, proc), daemon=True)
+                self._probing[dep].start()
+            return False
         return True
+
+    def _probe(self, name: str, proc: Any) -> None:
+        """Run `name`'s healthcheck once (in a thread); remember `proc` as healthy on exit 0."""
+        plan = self.plans[name]
+        with self._probe_lock:
+            if self._stopping:
+                return
+            check = subprocess.Popen(
+                plan.healthcheck, env=plan.env, cwd=plan.cwd, stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+            )
+            self._probes.add(check)
+        try:
+            code = check.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            check.kill()
+            code = check.wait()
+        with self._probe_lock:
+            self._probes.discard(check)
+        if code == 0 and self.procs.get(name) is proc:
+            self._healthy[name] = proc
 
     def _check(self, name: str) -> str | None:
         """Reap/restart one process; return a failure message when the run cannot continue."""
@@ -168,7 +195,14 @@ class Supervisor:
 
     def stop_all(self) -> None:
         """SIGTERM every process group we started, SIGKILL those still running after the largest
-        `stop_grace_period` of them (so a recorder can finish its file)."""
+        `stop_grace_period` of them (so a recorder can finish its file); kill running healthchecks."""
+        with self._probe_lock:
+            self._stopping = True
+            for check in self._probes:
+                with contextlib.suppress(ProcessLookupError):
+                    check.kill()
+        for thread in list(self._probing.values()):
+            thread.join(5.0)
         procs = list(self.procs.items())[::-1]
         grace_s = max((self.plans[name].stop_grace_s for name, _ in procs), default=0.0)
         for _, proc in procs:

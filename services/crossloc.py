@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import zenoh
@@ -151,8 +152,11 @@ class CrossLocStage(StageLogic):
         query.reply(cross_key(self.keys, self.peer, "query/node"), payload, encoding=encoding)
 
 
-def fleet_map(prefix: str, connect: str, timeout_s: float = 5.0) -> dict[str, Any]:
-    """Ask every vehicle's query/node, query/map and cross/*/query/node; merge (see hiermap.fleet.merged)."""
+def fleet_map(prefix: str, connect: str | None, timeout_s: float = 5.0) -> dict[str, Any]:
+    """Ask every vehicle's query/node, query/map, cross/*/query/node, loop history and diag; merge
+    (see hiermap.fleet.merged). Per vehicle also `map_seq`/`map_trigger` (the state its map
+    configuration describes) and, once its ingest reported the replay done, `last_frame_seq`.
+    `connect` None: the endpoints of $ZENOH_CONFIG (else the loopback default)."""
     from hiermap.fleet.merged import merge_configurations
     from schemas.keys import split_key
     from services.session import open_session, zenoh_config
@@ -161,32 +165,37 @@ def fleet_map(prefix: str, connect: str, timeout_s: float = 5.0) -> dict[str, An
     configs = []
     cross_loops = []
     with open_session(zenoh_config(connect=connect)) as s:
-        def ask(sel: str, cls: Any) -> list[tuple[str, Any]]:
+        def ask(sel: str, cls: Any) -> list[tuple[str, Any, Any]]:
             out = []
             for reply in s.get(sel, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE):
                 if reply.ok is None:
                     continue
                 try:
                     out.append((str(reply.ok.key_expr),
-                                wire.decode(reply.ok.payload.to_bytes(), str(reply.ok.encoding), cls)))
+                                wire.decode(reply.ok.payload.to_bytes(), str(reply.ok.encoding), cls),
+                                reply.ok.attachment))
                 except Exception as exc:  # a bad reply must not hide the others
                     log.warning("fleet-map: undecodable reply on %s: %s", reply.ok.key_expr, exc)
             return out
 
-        for key, msg in ask(f"{prefix}/*/query/node", m.NodeQueryReply):
+        for key, msg, _ in ask(f"{prefix}/*/query/node", m.NodeQueryReply):
             vehicles.setdefault(split_key(key, prefix)[0], {})["node"] = _node(msg)
-        for key, msg in ask(f"{prefix}/*/cross/*/query/node", m.NodeQueryReply):
+        for key, msg, _ in ask(f"{prefix}/*/cross/*/query/node", m.NodeQueryReply):
             v, suffix = split_key(key, prefix)  # suffix: cross/<peer>/query/node
             vehicles.setdefault(v, {}).setdefault("cross", {})[suffix.split("/")[1]] = _node(msg)
-        for _key, msg in ask(f"{prefix}/*/query/map", m.SubmapConfiguration):
+        for _key, msg, att in ask(f"{prefix}/*/query/map", m.SubmapConfiguration):
             configs.append(msg.to_core())
-            vehicles.setdefault(msg.vehicle, {})
-        for _key, msg in ask(f"{prefix}/*/loop?from=0", m.LoopEvent):
+            trigger = _attachment(att).get("trigger", "")
+            vehicles.setdefault(msg.vehicle, {}).update(map_seq=int(msg.seq), map_trigger=trigger)
+        for _key, msg, _ in ask(f"{prefix}/*/loop?from=0", m.LoopEvent):
             if getattr(msg, "matched_vehicle", ""):
                 cross_loops.append({"vehicle": msg.vehicle, "seq": msg.seq, "kind": msg.kind,
                                     "query_node": msg.query_node, "matched_vehicle": msg.matched_vehicle,
                                     "matched_node": msg.matched_node, "matched_submap": msg.matched_submap,
                                     "confidence": msg.confidence})
+        for _key, msg, _ in ask(f"{prefix}/*/diag", m.Diagnostics):
+            if msg.service == "ingest" and msg.counters.get("done") == 1 and msg.vehicle in vehicles:
+                vehicles[msg.vehicle]["last_frame_seq"] = int(msg.counters["last_frame_seq"])
     merged = merge_configurations(configs)
     for v, info in vehicles.items():
         info.update(merged["vehicles"].get(v, {}))
@@ -195,6 +204,83 @@ def fleet_map(prefix: str, connect: str, timeout_s: float = 5.0) -> dict[str, An
     return merged
 
 
+def _attachment(att: Any) -> dict[str, Any]:
+    import json
+
+    try:
+        return json.loads(att.to_bytes()) if att is not None else {}
+    except ValueError:
+        return {}
+
+
 def _node(msg: Any) -> dict[str, Any]:
     return {"seq": msg.seq, "node_id": msg.node_id, "submap_id": msg.submap_id, "prob": msg.prob,
             "relocalized": msg.relocalized}
+
+
+@dataclass(frozen=True)
+class FleetExpectation:
+    """What an operator expects of the merged map (`hiermap fleet-map --vehicles ... --wait S`).
+
+    vehicles: each answers `hiermap query node` and query/map; cross: (vehicle, peer) pairs, each with
+    a confirmed cross loop naming a submap of the peer's map; common_frame: every vehicle's map is
+    registered to the UAV image; done: each vehicle's replay is done, its node and map describe its
+    last frame (the map: with common_frame)."""
+
+    vehicles: tuple[str, ...] = ()
+    cross: tuple[tuple[str, str], ...] = ()
+    common_frame: bool = False
+    done: bool = False
+
+
+def unmet(merged: dict[str, Any], expect: FleetExpectation, nodes: dict[str, Any]) -> list[str]:
+    """The expectations `merged` (fleet_map) and `nodes` ({vehicle: query_node reply or error text})
+    do not meet yet, one sentence each (empty: all met)."""
+    out = []
+    vs = merged["vehicles"]
+    for v in expect.vehicles:
+        info = vs.get(v, {})
+        node = nodes.get(v)
+        if isinstance(node, str) or node is None:
+            out.append(f"{v}: `hiermap query node` did not answer ({node or 'not asked'})")
+        if "method" not in info:
+            out.append(f"{v}: no submap configuration on query/map")
+        last = info.get("last_frame_seq")
+        if expect.done and last is None:
+            out.append(f"{v}: replay not done (no ingest diag with done=1)")
+        elif expect.done and not isinstance(node, str) and node is not None and node.seq < last:
+            out.append(f"{v}: node answer at seq {node.seq}, replay ends at {last}")
+        if expect.common_frame and info.get("frame") != "image":
+            out.append(f"{v}: map not in the image frame (method {info.get('method', '-')!r})")
+        elif expect.common_frame and expect.done and last is not None and info.get("map_seq", -1) < last:
+            out.append(f"{v}: image-registered map at seq {info.get('map_seq')}, replay ends at {last}")
+    for v, peer in expect.cross:
+        peer_submaps = {r["submap_id"] for r in merged["submaps"] if r["vehicle"] == peer}
+        hits = [c for c in merged["cross_loops"] if c["vehicle"] == v and c["matched_vehicle"] == peer]
+        if not any(c["matched_submap"] in peer_submaps for c in hits):
+            out.append(f"{v}: no confirmed cross loop naming a submap of {peer}'s map ({len(hits)} seen)")
+    if expect.common_frame and not merged["common_frame"]:
+        out.append("the merged map is not in one common (image) frame")
+    return out
+
+
+def wait_fleet_map(prefix: str, connect: str | None, expect: FleetExpectation, wait_s: float,
+                   timeout_s: float = 5.0) -> tuple[dict[str, Any], list[str]]:
+    """Ask (`fleet_map` + `hiermap query node` per expected vehicle) until every expectation holds or
+    `wait_s` has passed; returns the last merged map (with "nodes") and what is still unmet."""
+    from services.observe import NotAvailable, query_node
+
+    deadline = time.monotonic() + wait_s
+    while True:
+        merged = fleet_map(prefix, connect, timeout_s)
+        nodes: dict[str, Any] = {}
+        for v in expect.vehicles:
+            try:
+                nodes[v] = query_node(v, prefix, connect, timeout_s)
+            except NotAvailable as exc:
+                nodes[v] = str(exc)
+        missing = unmet(merged, expect, nodes)
+        merged["nodes"] = {v: n if isinstance(n, str) else _node(n) for v, n in nodes.items()}
+        if not missing or time.monotonic() >= deadline:
+            return merged, missing
+        time.sleep(1.0)  # polling interval of the operator's wait (bounded by wait_s), not a synchronization

@@ -10,7 +10,8 @@ gt_pose when the frame carries one, like GPS at the start; else at 0), xÌ„_s = â
 a worker (a thread + one child process) optimizes the chain of exactly the frames up to the
 trigger's seq, coalescing triggers that arrive meanwhile. Optionally (`HIERMAP_LCAI_IDLE_S` = S > 0,
 default 0 = off; the deployed fleet sets 2) a pause of the frame stream is a trigger too: no frame
-for S seconds, the worker idle and frames not optimized yet give a trigger at the last seq, so a
+for S seconds with frames not in a trigger yet gives a trigger at the last seq (coalesced with a
+pending loop trigger into one run of everything consumed), so a
 vehicle without own loop closures (e.g. UGV 2 of the fleet) is still registered to the image, and
 the end of a run is optimized (docs/fleet.md, "Merged map"). The main loop
 publishes the result (method "lcai", energy, version + 1) on `map/config` at seq = the trigger's
@@ -296,8 +297,7 @@ class LcaiStage(StageLogic):
 
     def idle(self, runtime: StageRuntime) -> None:
         if (self.idle_s > 0 and self.image_version and self.last_seq > self._idle_seq
-                and time.monotonic() - self._last_frame_t >= self.idle_s
-                and self.worker is not None and self.worker.coalescer.idle):
+                and time.monotonic() - self._last_frame_t >= self.idle_s):
             self._idle_seq = self.last_seq  # the stream paused: optimize everything up to here
             self._submit(Trigger(self.last_seq, self.image_version, "idle"))
         if self.worker is not None:

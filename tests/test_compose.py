@@ -39,7 +39,9 @@ def test_deployed_file_parses_with_anchors_and_interpolation(monkeypatch: pytest
     replay = ingest.command[ingest.command.index("--replay") + 1]
     assert replay == "/recordings/other.mcap"  # ${VAR:-default} with VAR set
     ugv2 = project.services["ugv2-ingest"].command
-    assert ugv2[ugv2.index("--replay") + 1] == "/recordings/jungle.mcap"  # ... and unset
+    assert ugv2[ugv2.index("--replay") + 1] == "/recordings/fleet.mcap"  # ... and unset
+    lcai = project.services["ugv2-lcai"].environment  # a merge key (<<: *ugv2) plus its own variable
+    assert lcai["ZENOH_CONFIG"] == "/etc/zenoh/ugv2.json5" and lcai["HIERMAP_LCAI_IDLE_S"] == "2"
     assert ingest.environment["ZENOH_CONFIG"] == "/etc/zenoh/ugv1.json5"
     assert ingest.depends_on["ugv1-bayes"] == "service_healthy"  # override of the merged default
     assert project.services["ugv1-bayes"].depends_on == {"router": "service_started"}  # from the anchor

@@ -106,9 +106,17 @@ def test_structure_uses_only_compose_spec_keys() -> None:
             source = volume.split(":")[0]
             assert source.startswith(".") or source in (COMPOSE.get("volumes") or {}), (name, volume)
         assert DURATION.match(spec.get("stop_grace_period", "10s")), name
-    # every long-running stage is health-checked, restarted on failure and waits for the router
+    # every long-running stage is health-checked, restarted on failure and waits for the router;
+    # a check (x-hiermap.checks: one-shot, its exit 0 completes the scenario) is neither
+    checks = COMPOSE["x-hiermap"]["checks"]
+    assert checks and set(checks) <= set(SERVICES)
+    for name in checks:
+        spec = SERVICES[name]
+        assert spec["restart"] == "no" and spec["healthcheck"]["disable"], name
+        assert spec["depends_on"]["router"], name
+        assert "profiles" not in spec, name  # part of `up`: `docker compose up --exit-code-from <check>`
     for name, spec in _hiermap_services().items():
-        if "tools" in (spec.get("profiles") or []):
+        if "tools" in (spec.get("profiles") or []) or name in checks:
             continue
         assert spec["restart"] == "on-failure" and spec["depends_on"]["router"], name
         assert spec["healthcheck"]["test"][1:3] == ["hiermap", "healthcheck"], name
@@ -177,7 +185,10 @@ def test_service_lines_are_valid_settings_of_that_stage(name: str) -> None:
     command = [_default(a) for a in spec["command"]]
     settings_cls, _ = resolve(command[1])
     options = _options(command[2:])
-    env = {k[len("HIERMAP_") :].lower(): v for k, v in _env(spec).items() if k.startswith("HIERMAP_")}
+    from services.lcai import IDLE_ENV  # lcai's own variable, read by the stage (not a settings field)
+
+    env = {k[len("HIERMAP_") :].lower(): v for k, v in _env(spec).items()
+           if k.startswith("HIERMAP_") and k != IDLE_ENV}
     assert set(options) | set(env) <= set(settings_cls.model_fields), name
     settings = load_settings(settings_cls, **{**env, **options})
     assert settings.vehicle == options["vehicle"] and name.startswith(settings.vehicle)
@@ -201,7 +212,9 @@ def _settings_fields() -> set[str]:
 
 
 def test_environment_variables_are_settings_the_services_read() -> None:
-    fields = _settings_fields()
+    from services.lcai import IDLE_ENV  # a stage's own variable (not a settings field)
+
+    fields = _settings_fields() | {IDLE_ENV[len("HIERMAP_") :].lower()}
     for name, spec in _hiermap_services().items():
         env = _env(spec)
         assert env["ZENOH_CONFIG"].startswith("/etc/zenoh/"), name

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hiermap.errors import InputError
+from hiermap.errors import ConfigError, InputError
 from hiermap.fleet import CrossLocConfig, CrossVehicleLocalizer, ForeignMap
 from hiermap.fleet.evaluation import cross_near, evaluate_fleet, node_correct, run_cross
 from hiermap.fleet.merged import merge_configurations
@@ -299,3 +299,91 @@ def test_both_vehicles_register_to_the_image_into_one_merged_map(fleet, recordin
     assert ((xy[:, 0] >= x0) & (xy[:, 0] <= x0 + w * image.m_per_px)).all()
     assert ((xy[:, 1] <= y0) & (xy[:, 1] >= y0 - h * image.m_per_px)).all()
     assert np.isfinite(out["rms_fleet_lcai_m"]) and out["rms_fleet_lcai_m"] < 10.0
+
+
+def test_lcai_idle_trigger_optimizes_a_paused_stream_without_own_loops(fleet, recording, monkeypatch) -> None:
+    """HIERMAP_LCAI_IDLE_S (the fleet's choice for a vehicle without own loop closures): a paused frame
+    stream triggers once at its last seq; a clock stub decides when the stream is paused."""
+    import queue
+    from types import SimpleNamespace
+
+    from schemas import messages as m
+    from schemas.keys import Keys
+    from schemas.recording import read_images
+    from services import lcai
+    from services.lcai_worker import Coalescer, Trigger
+    from services.settings import ServiceSettings
+
+    _, fb, _, ob = fleet
+    clock = SimpleNamespace(t=100.0)
+    monkeypatch.setattr(lcai, "time", SimpleNamespace(monotonic=lambda: clock.t))
+    image = m.GeoImage.from_core(read_images(recording)[-1], vehicle="uav1")
+
+    def stage_with(idle: str) -> tuple[lcai.LcaiStage, list[Trigger]]:
+        monkeypatch.setenv(lcai.IDLE_ENV, idle)
+        stage = lcai.LcaiStage(ServiceSettings(vehicle="ugv2"), Keys(vehicle="ugv2"))
+        got: list[Trigger] = []
+        stage.worker = SimpleNamespace(submit=got.append, results=queue.Queue(), coalescer=Coalescer(),
+                                       errors=0)  # type: ignore[assignment]
+        stage.on_side("image", image)  # before any frame: no image trigger (nothing to optimize)
+        return stage, got
+
+    runtime = SimpleNamespace(diag=SimpleNamespace(extra={}))
+
+    def feed(stage: lcai.LcaiStage, a: int, b: int) -> None:
+        for f, o in zip(fb[a:b], ob[a:b], strict=True):
+            stage.process(f.seq, {"frame": m.Frame.from_core(f, vehicle="ugv2"),
+                                  "label": m.Label.from_core(o.label, vehicle="ugv2")})
+
+    stage, got = stage_with("2")
+    feed(stage, 0, 30)
+    clock.t += 1.9
+    stage.idle(runtime)
+    assert got == []  # still streaming
+    clock.t += 0.2
+    stage.idle(runtime)
+    stage.idle(runtime)
+    assert got == [Trigger(fb[29].seq, 1, "idle")]  # once per pause
+    feed(stage, 30, 40)
+    clock.t += 2.5
+    stage.idle(runtime)
+    assert got[-1] == Trigger(fb[39].seq, 1, "idle") and len(got) == 2
+    off, got_off = stage_with("0")  # the default: loops and images only
+    feed(off, 0, 30)
+    clock.t += 60
+    off.idle(runtime)
+    assert got_off == []
+    monkeypatch.setenv(lcai.IDLE_ENV, "soon")
+    with pytest.raises(ConfigError, match="HIERMAP_LCAI_IDLE_S='soon'"):
+        lcai.LcaiStage(ServiceSettings(vehicle="ugv2"), Keys(vehicle="ugv2"))
+
+
+def test_fleet_expectations_name_what_is_unmet() -> None:
+    from types import SimpleNamespace
+
+    from services.crossloc import FleetExpectation, unmet
+
+    def conf(v: str, method: str, n: int) -> SubmapConfiguration:
+        return SubmapConfiguration(version=1, submap_ids=np.arange(n), poses=np.zeros((n, 3)),
+                                   rel=np.zeros((n - 1, 3)), rel_cov=np.zeros((n - 1, 3, 3)), method=method,
+                                   vehicle=v)
+
+    def merged(method2: str, cross_submap: int, map_seq2: int) -> dict:
+        out = merge_configurations([conf("ugv1", "lcai", 5), conf("ugv2", method2, 4)])
+        for v, last, seq in (("ugv1", 99, 99), ("ugv2", 49, map_seq2)):
+            out["vehicles"][v].update(last_frame_seq=last, map_seq=seq)
+        out["cross_loops"] = [{"vehicle": "ugv2", "matched_vehicle": "ugv1", "matched_submap": cross_submap,
+                               "kind": "confirmed"}]
+        return out
+
+    expect = FleetExpectation(("ugv1", "ugv2"), (("ugv2", "ugv1"),), common_frame=True, done=True)
+    nodes = {"ugv1": SimpleNamespace(seq=99), "ugv2": SimpleNamespace(seq=49)}
+    assert unmet(merged("lcai", 3, 49), expect, nodes) == []
+    missing = unmet(merged("odometry", 7, 30), expect, {**nodes, "ugv1": "query node: no bayes service"})
+    assert any("ugv1: `hiermap query node` did not answer" in s for s in missing)
+    assert any("ugv2: map not in the image frame (method 'odometry')" in s for s in missing)
+    assert any("no confirmed cross loop naming a submap of ugv1's map" in s for s in missing)
+    assert "the merged map is not in one common (image) frame" in missing
+    late = unmet(merged("lcai", 3, 30), expect, {**nodes, "ugv2": SimpleNamespace(seq=40)})
+    assert late == ["ugv2: node answer at seq 40, replay ends at 49",
+                    "ugv2: image-registered map at seq 30, replay ends at 49"]

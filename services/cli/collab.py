@@ -35,9 +35,15 @@ Example:  hiermap crossloc --vehicle ugv2 --peer ugv1 --connect tcp/127.0.0.1:74
 
 MAP_HELP = """The merged fleet map from the running services: every vehicle's current node (query/node),
 its cross belief against each peer (cross/*/belief) and its submap configuration (query/map),
-merged into one table (the union of the vehicles' submap configurations; --json writes it).
+merged into one table (the union of the vehicles' submap configurations; --json writes it). The
+map is in one common frame (the UAV image's) once every vehicle's lcai registered its chain.
 
-Example:  hiermap fleet-map --connect tcp/127.0.0.1:7447 --json merged.json
+With expectations (--vehicles, --cross, --common-frame, --done) and --wait S it asks again until all
+hold (exit 0) or S seconds passed (exit 2 naming what is unmet): the fleet scenario's check.
+
+Examples:  hiermap fleet-map --connect tcp/127.0.0.1:7447 --json merged.json
+
+  hiermap fleet-map --vehicles ugv1,ugv2 --cross ugv2:ugv1 --common-frame --done --wait 300
 """
 
 
@@ -171,29 +177,54 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     @app.command("fleet-map", help=MAP_HELP)
     def fleet_map(
         prefix: str = typer.Option("hiermap", help="Key prefix."),
-        connect: str = typer.Option("tcp/127.0.0.1:7447", help="Router endpoint (client mode)."),
+        connect: str | None = typer.Option(
+            None, help="Router endpoint (client mode); default: $ZENOH_CONFIG's, else tcp/127.0.0.1:7447."
+        ),
         timeout: float = typer.Option(5.0, help="Seconds to wait for the replies."),
         json_out: Path | None = typer.Option(None, "--json", help="Write the merged map to this JSON file."),
+        vehicles: str = typer.Option("", "--vehicles", help="Expect these vehicles (comma list) to answer "
+                                     "`hiermap query node` and query/map."),
+        cross: list[str] = typer.Option([], "--cross", help="Expect V:PEER, a confirmed cross loop of V "
+                                        "naming a submap of PEER's map (repeatable)."),
+        common_frame: bool = typer.Option(False, "--common-frame", help="Expect maps in the image frame."),
+        done: bool = typer.Option(False, "--done", help="Expect every replay done and node (and, with "
+                                  "--common-frame, map) at its last frame."),
+        wait: float = typer.Option(0.0, "--wait", min=0, help="Ask again until the expectations hold, "
+                                   "at most this many seconds."),
     ) -> None:
-        from services.crossloc import fleet_map as run
+        from schemas.keys import check_name
+        from services.crossloc import FleetExpectation, wait_fleet_map
+        from services.observe import NotAvailable
 
-        merged = run(prefix=prefix, connect=connect, timeout_s=timeout)
-        if not merged["vehicles"]:
-            from services.observe import NotAvailable
-
-            raise NotAvailable(f"no vehicle answered under {prefix!r} (are the services running?)")
-        rows = []
-        for v, info in sorted(merged["vehicles"].items()):
-            node = info.get("node") or {}
-            cross = "; ".join(
-                f"{p}: node {c['node_id']} (p={c['prob']:.2f})" if c["relocalized"] else f"{p}: —"
-                for p, c in sorted(info.get("cross", {}).items()))
-            rows.append({"vehicle": v, "node": node.get("node_id", "—"), "submap": node.get("submap_id", "—"),
-                         "seq": node.get("seq", "—"), "submaps": info.get("n_submaps", 0),
-                         "frame": info.get("frame", "—"), "in peer map": cross or "—"})
-        _table(f"fleet map: {merged['n_submaps']} submaps of {len(merged['vehicles'])} vehicles, "
-               f"{len(merged['cross_loops'])} cross loops", rows)
+        pairs = []
+        for item in cross:
+            v, sep, peer = item.partition(":")
+            if not sep or not v or not peer or v == peer:
+                raise ConfigError(f"--cross {item!r}: give VEHICLE:PEER of two vehicles, e.g. ugv2:ugv1")
+            pairs.append((check_name(v), check_name(peer)))
+        names = tuple(check_name(v.strip()) for v in vehicles.split(",") if v.strip())
+        expect = FleetExpectation(names, tuple(pairs), common_frame, done)
+        merged, missing = wait_fleet_map(prefix, connect, expect, wait, timeout)
+        merged["unmet"] = missing
         if json_out is not None:
             json_out.parent.mkdir(parents=True, exist_ok=True)
             json_out.write_text(json.dumps(merged, indent=1))
             typer.echo(f"wrote {json_out}")
+        if not merged["vehicles"]:
+            raise NotAvailable(f"no vehicle answered under {prefix!r} (are the services running?)")
+        rows = []
+        for v, info in sorted(merged["vehicles"].items()):
+            node = info.get("node") or {}
+            peers = "; ".join(
+                f"{p}: node {c['node_id']} (p={c['prob']:.2f})" if c["relocalized"] else f"{p}: —"
+                for p, c in sorted(info.get("cross", {}).items()))
+            rows.append({"vehicle": v, "node": node.get("node_id", "—"), "submap": node.get("submap_id", "—"),
+                         "seq": node.get("seq", "—"), "submaps": info.get("n_submaps", 0),
+                         "frame": info.get("frame", "—"), "map seq": info.get("map_seq", "—"),
+                         "in peer map": peers or "—"})
+        _table(f"fleet map: {merged['n_submaps']} submaps of {len(merged['vehicles'])} vehicles, "
+               f"{len(merged['cross_loops'])} cross loops, common frame: {merged['common_frame']}", rows)
+        if missing:
+            raise NotAvailable(f"fleet-map: after {wait:g} s still unmet: " + "; ".join(missing))
+        if names or pairs or common_frame or done:
+            typer.echo("fleet-map: every expectation met")

@@ -27,9 +27,10 @@ _HELP = (
     "paths, named volumes fresh directories, Zenoh configs are rewritten copies.\n\n"
     "Services start in depends_on order (healthchecks honoured) and restart by their restart policy. "
     "Complete when every `service ingest` reported its replay done and, observed with the credentials "
-    "of the x-hiermap.observer service, a belief for its last frame arrived "
-    "(with --exit-code-from: when that service exits 0). Exit 0 when complete; otherwise exit 2 "
-    "naming the failing service with its last log lines. Every process is stopped at the end.\n\n"
+    "of the x-hiermap.observer service, a belief for its last frame arrived, and every service named "
+    "in x-hiermap.checks exited 0 (with --exit-code-from: when that service exits 0). "
+    "Exit 0 when complete; otherwise exit 2 naming the failing service with its last log lines. "
+    "Every process is stopped at the end.\n\n"
     "Examples:\n\n"
     "  hiermap compose-run deploy/docker-compose.yml --timeout 300\n\n"
     "  hiermap compose-run deploy/docker-compose.yml deploy/docker-compose.tls.yml   # TLS override"
@@ -86,6 +87,11 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             )
         watcher: ScenarioWatcher | None = None
         routers = [p.name for p in plans if project.services[p.name].is_router]
+        checks = list((project.extensions.get("x-hiermap") or {}).get("checks") or [])
+        unknown = [c for c in checks if c not in project.services]
+        if unknown:
+            raise ComposeRunError(f"{compose_file}: x-hiermap.checks names no service {unknown}")
+        checks = [c for c in checks if c in {p.name for p in plans}]  # (a check of an inactive profile)
         if exit_code_from is None:
             observer = (project.extensions.get("x-hiermap") or {}).get("observer")
             if (
@@ -115,7 +121,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         )
 
         def complete() -> bool:  # ingest keeps serving its history after the replay: it never exits
-            return watcher is not None and watcher.done(vehicles, recorded)
+            checked = all(supervisor.exit_codes.get(c) == 0 for c in checks)  # non-zero fails the run
+            return watcher is not None and checked and watcher.done(vehicles, recorded)
 
         supervisor = Supervisor(
             plans, base / "logs", timeout_s=timeout, exit_code_from=exit_code_from, on_started=started
