@@ -73,7 +73,8 @@ class Eigenspace:
         self._counts: list[int] = []
         self._means: list[np.ndarray] = []
         self._scatter = np.zeros((0, 0), np.float32)  # (capacity, d(d+1)/2) packed M_i
-        self._triu: tuple[np.ndarray, np.ndarray] | None = None
+        # (rows, cols, flat index in Fortran order, in C order, positions of the diagonal) of the packing
+        self._packing: tuple[np.ndarray, ...] = ()
         self._node_id = -1
         self._node_n = 0
         self._ex_nodes: list[int] = []
@@ -142,7 +143,9 @@ class Eigenspace:
         d = s.shape[0]
         self._d, self._K = d, s.copy()
         self._S1, self._S2 = np.zeros(d), np.zeros((d, d), order="F")
-        self._triu = np.triu_indices(d)
+        iu, ju = np.triu_indices(d)  # row-major packed upper triangle (the scatter rows' layout)
+        diag_pos = np.flatnonzero(iu == ju)
+        self._packing = (iu, ju, iu + ju * d, iu * d + ju, diag_pos)
         self._scatter = np.zeros((8, d * (d + 1) // 2), np.float32)
         self._ex = np.zeros((64, d), np.float32)
 
@@ -163,11 +166,14 @@ class Eigenspace:
     def _close_submap(self) -> None:
         f, S1, S2 = self._cur_n, self._cur_S1, self._cur_S2
         m = S1 / f
-        M = S2 - f * np.triu(np.outer(m, m))
+        iu, ju, flat_f, _, _ = self._packing
+        # M_i = S2 − f·m mᵀ on the packed upper triangle only (S2 is Fortran-ordered, so its flat view
+        # is free); the same elementwise operations as the full d×d form, so the same values.
+        packed = S2.ravel(order="F")[flat_f] - f * (m[iu] * m[ju])
         k = len(self._ids)
         if k == self._scatter.shape[0]:
             self._scatter = np.concatenate([self._scatter, np.zeros_like(self._scatter)])
-        self._scatter[k] = M[self._triu]
+        self._scatter[k] = packed
         self._ids.append(self._cur_id)
         self._counts.append(f)
         self._means.append(m + self._K)
@@ -178,10 +184,15 @@ class Eigenspace:
     def _rebuild(self, seq: int) -> EigenModel:
         d, n = self._d, self._n
         m = self._S1 / n
-        Cu = self._S2 / n - np.triu(np.outer(m, m))
-        C = Cu + np.triu(Cu, 1).T
+        # C = Σs's'ᵀ/n − m'm'ᵀ, of which only the upper triangle is right (the sums keep no lower one).
+        # LAPACK reads only the lower triangle of its argument (lower=True) and Cᵀ's lower triangle is
+        # C's upper one, so Cᵀ is passed: no symmetrised copy, the same values as the full C. m'm'ᵀ is
+        # symmetric, so its transpose keeps both operands of the subtraction in Fortran order.
+        Cu = self._S2 / n
+        Cu -= np.outer(m, m).T
         lam = min(self.cfg.n_components, d)
-        evals, U = scipy.linalg.eigh(C, subset_by_index=[d - lam, d - 1], driver="evx")
+        evals, U = scipy.linalg.eigh(Cu.T, lower=True, overwrite_a=True, subset_by_index=[d - lam, d - 1],
+                                     driver="evx")
         order = np.argsort(evals)[::-1]
         U = sign_fix(U[:, order])
         evals = np.maximum(evals[order], 0.0)
@@ -192,10 +203,12 @@ class Eigenspace:
         self._version += 1
         k = len(self._ids)
         P = U @ U.T
-        P2 = 2.0 * P
-        P2[np.diag_indices(d)] = np.diag(P)
+        _, _, _, flat_c, diag_pos = self._packing
+        P2 = np.take(P.ravel(), flat_c)  # packed upper triangle of P, off-diagonal entries doubled
+        P2 *= 2.0
+        P2[diag_pos] = np.diag(P)
         counts = np.asarray(self._counts, np.int64)
-        tr = (self._scatter[:k] @ P2[self._triu].astype(np.float32)).astype(np.float64) if k else np.zeros(0)
+        tr = (self._scatter[:k] @ P2.astype(np.float32)).astype(np.float64) if k else np.zeros(0)
         spreads = np.where(counts > 1, np.maximum(tr, 0.0) / np.maximum(counts - 1, 1), 0.0)
         means = (np.asarray(self._means) - self._mean) @ U
         node_means = (np.asarray(self._node_means) - self._mean) @ U

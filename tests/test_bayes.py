@@ -9,7 +9,7 @@ from scipy.special import ndtr
 from hiermap.bayes import BayesConfig, TopologicalFilter
 from hiermap.bayes.motion import banded_node_prediction, submap_shift_prediction
 from hiermap.benchmarks.synthetic import loop_frames
-from hiermap.observation import background_loglik, submap_loglik
+from hiermap.observation import NearestExemplar, background_loglik, nearest_exemplar_loglik, submap_loglik
 from hiermap.pipeline import run_batch
 from hiermap.segmentation import FrameRejected
 from hiermap.types import EigenFrame, EigenModel, Label
@@ -75,6 +75,35 @@ def test_observation_models() -> None:
     assert t[2] > t[0]  # eq 3.23 as printed favours broad submaps (the erratum)
     assert t[0] == pytest.approx(-0.5 * 4.0 / 16.0)
     assert background_loglik(w, np.ones(4), "gaussian", 1e-6, 0.0) == pytest.approx(-2 * np.log(2 * np.pi))
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "thesis"])
+def test_nearest_exemplar_kernel_equals_reference_and_brute_force(kind: str) -> None:
+    """The per-model kernel gives bit for bit the reference's values, which are the brute-force best
+    exemplar's Gaussian; nodes without exemplars get −inf; uneven exemplar counts per node."""
+    rng = np.random.default_rng(3)
+    lam, n_nodes = 6, 30
+    counts = rng.integers(0, 5, n_nodes)  # 0 = a node without exemplars
+    nodes = np.repeat(np.arange(n_nodes), counts)
+    W = rng.normal(size=(nodes.size, lam))
+    spreads = rng.uniform(0.5, 30.0, n_nodes)
+    kern = NearestExemplar(W, nodes)
+    E = W.astype(np.float32)
+    e2 = np.einsum("ij,ij->i", E, E)
+    for n in (1, 7, 19, n_nodes):
+        kern.prepare(n, spreads, lam, kind, 1e-3)
+        for _ in range(3):
+            w = rng.normal(size=lam)
+            got = kern.loglik(w)
+            ref = nearest_exemplar_loglik(w, E, e2, nodes, n, spreads, kind, 1e-3)
+            assert np.array_equal(got, ref)
+            for i in range(n):
+                rows = np.flatnonzero(nodes == i)
+                if rows.size == 0:
+                    assert got[i] == -np.inf
+                    continue
+                best = max(submap_loglik(w, W[r][None], spreads[i: i + 1], kind, 1e-3)[0] for r in rows)
+                assert got[i] == pytest.approx(best, rel=1e-4, abs=1e-3)
 
 
 def _label(seq: int, node: int, sub: int, tr: float, ns: bool, ss: bool) -> Label:

@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hiermap.bayes.hypotheses import HypothesisParams, HypothesisTracker
 from hiermap.bayes.motion import banded_node_prediction, submap_shift_prediction
-from hiermap.observation import background_loglik, nearest_exemplar_loglik, submap_loglik
+from hiermap.observation import NearestExemplar, background_loglik, submap_loglik
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, EigenFrame, EigenModel, Label, LoopEvent, NodeProb
 
@@ -78,7 +78,9 @@ class TopologicalFilter:
         self._model: EigenModel | None = None
         self._logp = np.zeros(1)  # log posterior [T^0, mapped nodes 0..n-1]
         self._p = np.ones(1)  # the same, normalised probabilities
-        self._ex_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._ex_kernel: NearestExemplar | None = None  # per model
+        self._rows_key: tuple[int, int] = (-1, -1)  # (model version, n) of the cached rows
+        self._rows = np.zeros(0, np.int64)
         self._hyp = HypothesisTracker(HypothesisParams(cfg.open_threshold, cfg.hold_threshold, cfg.confirm_m,
                                                        cfg.reject_m, cfg.consistency_nodes))
 
@@ -110,7 +112,8 @@ class TopologicalFilter:
             self._node_start.append(label.travelled_m)
         if model is not None:
             self._model = model
-            self._ex_cache = None
+            self._ex_kernel = None
+            self._rows_key = (-1, -1)
         p = self._grow(self._p.copy())
         # ---- prediction ----
         n = p.shape[0] - 1
@@ -137,7 +140,7 @@ class TopologicalFilter:
         weight = cfg.obs_weight * min(1.0, step_m / cfg.evidence_spacing_m)
         m = self._model
         if n > 0 and weight > 0 and m is not None and eig.model_version == m.version:
-            rows = np.searchsorted(m.submap_ids, self._tables(n)[3])
+            rows = self._model_rows(m, n)
             ll_last = submap_loglik(eig.w, m.submap_means[-1:], m.submap_spreads[-1:],
                                     cfg.observation_model, cfg.var_floor)[0]
             mode = cfg.node_appearance
@@ -166,15 +169,22 @@ class TopologicalFilter:
         return self._belief(label, step_m, self._p)
 
     # -- internals -------------------------------------------------------------------------------------
+    def _model_rows(self, m: EigenModel, n: int) -> np.ndarray:
+        """(n,) row of each mapped node's submap in the model (cached per model version and n)."""
+        if self._rows_key != (m.version, n):
+            self._rows = np.searchsorted(m.submap_ids, self._tables(n)[3])
+            self._rows_key = (m.version, n)
+        return self._rows
+
     def _exemplar_loglik(self, w: np.ndarray, m: EigenModel, n: int, rows: np.ndarray) -> np.ndarray:
         """(n,) per node: the likelihood of its nearest exemplar (its submap's spread); −inf if none."""
-        if self._ex_cache is None:
-            E = np.ascontiguousarray(m.exemplar_w, dtype=np.float32)
-            self._ex_cache = (E, np.einsum("ij,ij->i", E, E), m.exemplar_nodes)
-        E, e2, ex_nodes = self._ex_cache
         cfg = self.cfg
-        return nearest_exemplar_loglik(w, E, e2, ex_nodes, n, cfg.exemplar_var_scale * m.submap_spreads[rows],
-                                       cfg.observation_model, cfg.var_floor)
+        if self._ex_kernel is None:
+            self._ex_kernel = NearestExemplar(m.exemplar_w, m.exemplar_nodes)
+        if self._ex_kernel.n != n:  # the kernels' normalisers change only with the model and n
+            self._ex_kernel.prepare(n, cfg.exemplar_var_scale * m.submap_spreads[rows], w.shape[0],
+                                    cfg.observation_model, cfg.var_floor)
+        return self._ex_kernel.loglik(w)
 
     def _grow(self, p: np.ndarray) -> np.ndarray:
         """Admit the next nodes once their submap is modelled and they lie `exclusion_m` behind (O(1))."""
