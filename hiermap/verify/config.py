@@ -33,7 +33,8 @@ class VerifyConfig(BaseModel):
     max_corr_m: float = Field(1.0, gt=0, description="ICP correspondence gate")
     inlier_m: float = Field(0.2, gt=0, description="inlier distance after convergence")
     rms_floor_m: float = Field(0.02, gt=0, description="floor of the inlier RMS in the score")
+    constraint_power: float = Field(0.0, ge=0, description="score × (λmin/λmax of the inliers' normal "
+                                    "scatter)^power: down-weights slides along corridors; 0: off")
     confidence: str = Field("score", pattern="^(score|score_x_prob|score_x_conf)$",
                             description="verified confidence: ICP score, or times the filter's posterior "
                             "of the named node (prob) or its confidence")
-    tree_cache: int = Field(512, ge=1, description="KD-trees of stored scans kept (LRU)")

@@ -1,49 +1,94 @@
-"""Scan-to-scan registration with a verification score (2D point-to-point ICP, Besl & McKay 1992).
+"""Scan-to-scans registration with a verification score (2D point-to-point ICP, `batch_icp`).
 
-`register(src, target, tree, cfg)` runs a short coarse ICP (`coarse_iter` iterations) from each
-initial rotation in `init_rotations_rad` (a revisit faces within 1 rad of the old pass, a single
-start misses the larger turns), refines the best start with `refine_iter` more iterations, and
-scores the result `inlier_ratio / max(rms_m, rms_floor_m)` (`hiermap.peers.icp`, the same score as the
-hist_icp peer). The ICP transform T maps the current scan's points onto the stored scan, i.e. it is
-the pose of the current sensor in the stored frame's sensor frame.
+`register_best(src, targets, cfg)` registers the current scan to each of a few stored scans:
+a coarse ICP of `coarse_iter` iterations runs from every initial rotation in `init_rotations_rad`
+against every target at once (a revisit faces within 1 rad of the old pass and a single start misses
+the larger turns), then only the best (target, start) pair by (inlier ratio, −RMS) is refined with
+`refine_iter` more iterations. The score is `inlier_ratio / max(rms_m, rms_floor_m)`, the same as
+the hist_icp peer's (`hiermap.peers.icp`). The pose is that of the current sensor in the stored
+scan's sensor frame (x_m, y_m, theta_rad): it maps the current scan's points onto the stored scan.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from hiermap.peers.icp import icp, se2
+from hiermap.verify.batch_icp import icp_batch, pad_targets
 from hiermap.verify.config import VerifyConfig
 
 
 @dataclass(frozen=True)
 class Registration:
-    """pose: (3,) x_m, y_m, theta_rad of the source sensor in the target frame; score as above."""
+    """index: which target; pose: (3,) x_m, y_m, theta_rad of the source sensor in that target's frame."""
 
+    index: int
     pose: np.ndarray
     inlier_ratio: float
     rms_m: float
     score: float
+    constraint: float = 1.0  # translation_constraint of the inliers (1 when not computed)
 
 
-def register(src: np.ndarray, target: np.ndarray, tree: cKDTree | None, cfg: VerifyConfig) -> Registration:
-    """Register src (m, 2) metres onto target (k, 2) with KD-tree `tree`; score 0 when either has < 3."""
-    if tree is None or len(src) < 3 or len(target) < 3:
-        return Registration(np.zeros(3), 0.0, 0.0, 0.0)
-    starts = [icp(src, tree, target, se2(0.0, 0.0, rot), cfg.coarse_iter, cfg.max_corr_m, cfg.inlier_m)
-              for rot in cfg.init_rotations_rad]
-    best = max(starts, key=lambda r: (r.inlier_ratio, -r.rms_m))
-    res = icp(src, tree, target, best.T, cfg.refine_iter, cfg.max_corr_m, cfg.inlier_m) \
-        if cfg.refine_iter > 0 else best
-    if res.inlier_ratio <= 0.0 or not np.isfinite(res.rms_m):
-        return Registration(_pose(res.T), 0.0, 0.0, 0.0)
-    score = res.inlier_ratio / max(res.rms_m, cfg.rms_floor_m)
-    return Registration(_pose(res.T), float(res.inlier_ratio), float(res.rms_m), float(score))
+def register_best(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConfig) -> Registration | None:
+    """Best registration of src (m, 2) metres over targets [(k_i, 2)]; None when no target has >= 3
+    points or src has < 3 points (nothing to verify)."""
+    usable = [i for i, t in enumerate(targets) if len(t) >= 3]
+    if len(src) < 3 or not usable:
+        return None
+    rots = np.asarray(cfg.init_rotations_rad, np.float64)
+    tgt = pad_targets([targets[i] for i in usable])
+    tgt_rep = np.repeat(tgt, len(rots), axis=0)  # (n_targets * n_rot, k, 2)
+    pose0 = np.zeros((len(tgt_rep), 3))
+    pose0[:, 2] = np.tile(rots, len(usable))
+    pose, ratio, rms = icp_batch(src, tgt_rep, pose0, cfg.coarse_iter, cfg.max_corr_m, cfg.inlier_m)
+    order = np.lexsort((rms, -ratio))  # best ratio, then lowest RMS, then lowest index (stable)
+    b = int(order[0])
+    if cfg.refine_iter > 0:
+        p1, r1, s1 = icp_batch(src, tgt_rep[b: b + 1], pose[b: b + 1], cfg.refine_iter, cfg.max_corr_m,
+                               cfg.inlier_m)
+        pose_b, ratio_b, rms_b = p1[0], float(r1[0]), float(s1[0])
+    else:
+        pose_b, ratio_b, rms_b = pose[b], float(ratio[b]), float(rms[b])
+    score = ratio_b / max(rms_b, cfg.rms_floor_m) if ratio_b > 0 and np.isfinite(rms_b) else 0.0
+    constraint = 1.0
+    if cfg.constraint_power > 0 and score > 0:
+        constraint = translation_constraint(src, tgt[b // len(rots)], pose_b, cfg.inlier_m)
+        score *= constraint ** cfg.constraint_power
+    return Registration(usable[b // len(rots)], pose_b, ratio_b, rms_b if np.isfinite(rms_b) else 0.0,
+                        float(score), float(constraint))
 
 
-def _pose(T: np.ndarray) -> np.ndarray:
-    """(3,) x_m, y_m, theta_rad of a (3, 3) homogeneous 2D transform."""
-    return np.array([T[0, 2], T[1, 2], np.arctan2(T[1, 0], T[0, 0])])
+def normals(pts: np.ndarray, max_gap_m: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (k, 2) of an ordered scan's points (k, 2) from the chord between each point's two
+    neighbours, and a (k,) bool validity (chord shorter than max_gap_m: no depth jump)."""
+    k = len(pts)
+    if k < 3:
+        return np.zeros((k, 2)), np.zeros(k, bool)
+    prev = np.concatenate([pts[:1], pts[:-2], pts[-2:-1]])
+    nxt = np.concatenate([pts[1:2], pts[2:], pts[-1:]])
+    t = nxt - prev
+    length = np.hypot(t[:, 0], t[:, 1])
+    ok = (length > 1e-9) & (length < max_gap_m)
+    n = np.column_stack([-t[:, 1], t[:, 0]]) / np.where(ok, length, 1.0)[:, None]
+    return n, ok
+
+
+def translation_constraint(src: np.ndarray, target: np.ndarray, pose: np.ndarray, inlier_m: float) -> float:
+    """How well the inlier pairs pin down translation, in [0, 1]: λmin/λmax of Σ n nᵀ over the target
+    normals n at the inliers' matches (0: all surfaces parallel, e.g. a featureless corridor, where ICP
+    slides; 1: surfaces in every direction). src (m, 2), target (k, 2) metres, pose (3,)."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    moved = src @ np.array([[c, s], [-s, c]]) + pose[:2]
+    d2 = ((moved[:, None, :] - target[None, :, :]) ** 2).sum(axis=2)
+    j = np.argmin(d2, axis=1)
+    inl = d2[np.arange(len(src)), j] <= inlier_m * inlier_m
+    n, ok = normals(target)
+    use = inl & ok[j]
+    if use.sum() < 3:
+        return 0.0
+    nn = n[j[use]]
+    ev = np.linalg.eigvalsh(nn.T @ nn)
+    return float(ev[0] / ev[1]) if ev[1] > 0 else 0.0

@@ -5,16 +5,12 @@ most `max_stored_points` by an even beam stride, beams beyond `max_point_range_m
 appearance descriptor (`descriptor_size` quantiles of the sorted, clipped ranges: the heading-
 invariant sorted-range vector of thesis §3.4 preprocessing, resampled), its node and its odometric
 travelled distance. Memory is about 8·max_stored_points + 4·descriptor_size bytes per frame
-(≈1.6 kB at the defaults, 160 MB for 100k frames). KD-trees of stored scans are built on demand and
-kept in a bounded LRU cache.
+(≈1.6 kB at the defaults, 160 MB for 100k frames).
 """
 
 from __future__ import annotations
 
-from collections import OrderedDict
-
 import numpy as np
-from scipy.spatial import cKDTree
 
 from hiermap.peers.base import scan_points
 from hiermap.types import Frame
@@ -51,7 +47,6 @@ class ScanStore:
         self._desc = np.zeros((64, cfg.descriptor_size), np.float32)
         self._pts: list[np.ndarray] = []
         self._node_frames: dict[int, list[int]] = {}
-        self._trees: OrderedDict[int, cKDTree] = OrderedDict()
 
     def __len__(self) -> int:
         return len(self.seqs)
@@ -78,17 +73,6 @@ class ScanStore:
         d = ((self._desc[idx] - desc) ** 2).sum(axis=1)
         return [int(i) for i in idx[np.argsort(d, kind="stable")[:k]]]
 
-    def target(self, i: int) -> tuple[np.ndarray, cKDTree | None]:
-        """Points (m, 2) float64 of stored frame i and their KD-tree (None when < 3 points)."""
-        tree = self._trees.get(i)
-        if tree is None:
-            pts = self._pts[i].astype(np.float64)
-            if len(pts) < 3:
-                return pts, None
-            tree = cKDTree(pts)
-            self._trees[i] = tree
-            if len(self._trees) > self.cfg.tree_cache:
-                self._trees.popitem(last=False)
-        else:
-            self._trees.move_to_end(i)
-        return tree.data, tree
+    def points_of(self, i: int) -> np.ndarray:
+        """(m, 2) float64 body-frame points of stored frame i, metres."""
+        return self._pts[i].astype(np.float64)

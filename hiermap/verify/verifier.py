@@ -23,7 +23,7 @@ import numpy as np
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
-from hiermap.verify.register import Registration, register
+from hiermap.verify.register import register_best
 from hiermap.verify.store import ScanStore, descriptor, points
 
 
@@ -77,17 +77,18 @@ class Verifier:
         src = pts
         if len(src) > cfg.max_source_points:
             src = src[np.round(np.linspace(0.0, len(src) - 1, cfg.max_source_points)).astype(np.int64)]
-        best: tuple[Registration, int, int, float] | None = None
+        idx: list[int] = []
+        owner: list[tuple[int, float]] = []
         for node, prob in self._candidates(belief):
             for i in self.store.nearest_of_node(node, desc, max_travel_m, cfg.frames_per_node):
-                target, tree = self.store.target(i)
-                reg = register(src, target, tree, cfg)
-                if best is None or reg.score > best[0].score:
-                    best = (reg, node, i, prob)
-        if best is None:  # the named node has no stored frame outside the exclusion window
+                idx.append(i)
+                owner.append((node, prob))
+        reg = register_best(src, [self.store.points_of(i) for i in idx], cfg) if idx else None
+        if reg is None:  # the named node has no usable stored frame outside the exclusion window
             return Verification(seq=int(belief.seq), node_id=int(belief.node_id),
                                 submap_id=int(belief.submap_id))
-        reg, node, i, prob = best
+        i = idx[reg.index]
+        node, prob = owner[reg.index]
         conf = reg.score
         if cfg.confidence == "score_x_prob":
             conf *= prob

@@ -1,0 +1,95 @@
+"""Batched brute-force 2D point-to-point ICP (Besl & McKay 1992; closed-form 2D fit of Arun et al. 1987).
+
+B registration problems (one source scan against several stored scans, from several initial poses)
+run together in numpy. Points are complex numbers z = x + iy, so a rigid motion is z' = r·z + t with
+|r| = 1. Each iteration computes all source-to-target squared distances (B, m, k) with one batched
+matrix product (|z−w|² = |z|² + |w|² − 2⟨z, w⟩), pairs each source point with its nearest target
+point, keeps pairs nearer than `max_corr_m`, and solves every problem's rigid update in closed form:
+on centred pairs a, b the rotation is arg Σ conj(a)·b (the 2D case of Arun et al.), the translation
+maps the centroids. For verification's small scans (m ≤ 60 source, k ≤ 180 target points) one
+iteration of all B problems costs about what one cKDTree query of one problem does.
+
+After the last iteration each problem reports its inlier ratio (source points within `inlier_m` of a
+target point) and the RMS of those inliers; `hiermap.verify.register` turns them into the score.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FAR_M = 1e6  # coordinate of padding target points (never within any gate)
+
+
+def pad_targets(targets: list[np.ndarray]) -> np.ndarray:
+    """(B, k_max, 2) float64: the targets (k_i, 2) metres stacked, short ones padded with far points."""
+    k = max([1] + [len(t) for t in targets])
+    out = np.full((len(targets), k, 2), FAR_M)
+    for i, t in enumerate(targets):
+        out[i, : len(t)] = t
+    return out
+
+
+def icp_batch(src: np.ndarray, tgt: np.ndarray, pose0: np.ndarray, n_iter: int, max_corr_m: float,
+              inlier_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Align src (m, 2) to each of tgt (B, k, 2) (padded with `pad_targets`), metres.
+
+    pose0: (B, 3) initial x_m, y_m, theta_rad of the source frame in each target frame. Returns
+    pose (B, 3) after `n_iter` iterations, inlier ratio (B,) and inlier RMS (B,) metres (inf when a
+    problem has no inlier). A problem with fewer than 3 pairs inside the gate keeps its pose."""
+    m = src.shape[0]
+    near = _Nearest(tgt, m)
+    zs = src[:, 0] + 1j * src[:, 1]
+    rot = np.exp(1j * np.asarray(pose0[:, 2], np.float64))
+    trans = pose0[:, 0] + 1j * pose0[:, 1]
+    gate2 = max_corr_m * max_corr_m
+    for _ in range(n_iter):
+        moved = rot[:, None] * zs[None, :] + trans[:, None]
+        dst, d2 = near(moved)
+        w = (d2 <= gate2).astype(np.float64)
+        n = w.sum(axis=1)
+        ok = n >= 3
+        if not ok.any():
+            break
+        nw = np.maximum(n, 1.0)
+        cs = (w * moved).sum(axis=1) / nw
+        cd = (w * dst).sum(axis=1) / nw
+        h = (w * np.conj(moved - cs[:, None]) * (dst - cd[:, None])).sum(axis=1)
+        mag = np.abs(h)
+        r = np.where(ok & (mag > 0), h / np.where(mag > 0, mag, 1.0), 1.0)
+        t = np.where(ok, cd - r * cs, 0.0)
+        rot, trans = r * rot, r * trans + t
+    _, d2 = near(rot[:, None] * zs[None, :] + trans[:, None])
+    inl = d2 <= inlier_m * inlier_m
+    cnt = inl.sum(axis=1)
+    ratio = cnt / max(m, 1)
+    rms = np.where(cnt > 0, np.sqrt(np.where(inl, d2, 0.0).sum(axis=1) / np.maximum(cnt, 1)), np.inf)
+    pose = np.column_stack([trans.real, trans.imag, np.angle(rot)])
+    return pose, ratio, rms
+
+
+class _Nearest:
+    """Nearest target point of each moved source point, for B problems of m source points.
+
+    The search ranks |w|² − 2⟨z, w⟩ (the |z|² term is constant per source point) as one float32
+    batched product [−2x, −2y, 1] · [wx; wy; |w|²] into a reused (B, m, k) buffer (fresh large
+    temporaries cost more than the arithmetic at these sizes); the chosen pair's distance is then
+    recomputed exactly in float64."""
+
+    def __init__(self, tgt: np.ndarray, m: int) -> None:
+        B, k = tgt.shape[0], tgt.shape[1]
+        self.zt = (tgt[:, :, 0] + 1j * tgt[:, :, 1]).reshape(-1)  # (B*k,)
+        self.rhs = np.empty((B, 3, k), np.float32)
+        self.rhs[:, 0], self.rhs[:, 1] = tgt[:, :, 0], tgt[:, :, 1]
+        self.rhs[:, 2] = np.einsum("bki,bki->bk", tgt, tgt)
+        self.lhs = np.ones((B, m, 3), np.float32)
+        self.buf = np.empty((B, m, k), np.float32)
+        self.base = (np.arange(B) * k)[:, None]
+
+    def __call__(self, moved: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """moved: (B, m) complex. Returns the nearest target points (B, m) complex and d² (B, m) m²."""
+        self.lhs[:, :, 0] = -2.0 * moved.real
+        self.lhs[:, :, 1] = -2.0 * moved.imag
+        np.matmul(self.lhs, self.rhs, out=self.buf)
+        dst = self.zt[self.base + np.argmin(self.buf, axis=2)]
+        diff = moved - dst
+        return dst, diff.real ** 2 + diff.imag ** 2
