@@ -80,8 +80,9 @@ def test_eval_json_and_plots(run_out: Path, tmp_path: Path) -> None:
     assert res.returncode == 0, res.stderr
     doc = json.loads(js.read_text())
     assert set(doc) >= {"radius_3.0", "radius_5.0", "config", "protocol", "recording"}
-    methods = {"hiermap", "scan_context", "histogram", "hist_icp", "eigen_nn", "seqslam"}
-    assert set(doc["radius_3.0"]) == methods
+    methods = {"hiermap", "hiermap_unverified", "scan_context", "histogram", "hist_icp", "eigen_nn",
+               "seqslam"}
+    assert set(doc["radius_3.0"]) == methods  # the run verified: hiermap (verified) + the filter alone
     for m in methods:
         s = doc["radius_3.0"][m]
         for k in ("recall_at_100p", "f1_max", "pr_auc", "n_revisits", "ms_per_frame"):

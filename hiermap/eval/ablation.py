@@ -9,7 +9,9 @@ default study (`DEFAULT_VARIANTS`):
 * thesis vs normalized observation model (`bayes.observation_model` = thesis | gaussian);
 * viewpoint alignment on / off (`alignment.enabled`);
 * wavelet+heading vs heading-only segmentation (heading-only: `segmentation.appearance_threshold_m`
-  set to 1e9, so δ_app never fires).
+  set to 1e9, so δ_app never fires);
+* geometric verification (`hiermap.verify`, not in the thesis) off (the filter alone, thesis-pure),
+  on the MAP node (default) and re-ranking the filter's top-k nodes.
 """
 
 from __future__ import annotations
@@ -33,6 +35,9 @@ DEFAULT_VARIANTS: dict[str, dict[str, Any]] = {
     "alignment=on": {"alignment.enabled": True},
     "alignment=off": {"alignment.enabled": False},
     "segmentation=heading-only": {"segmentation.appearance_threshold_m": 1e9},
+    "verify=off": {"verify.enabled": False},
+    "verify=map": {"verify.candidates": "map"},
+    "verify=topk": {"verify.candidates": "topk"},
 }
 
 
@@ -90,6 +95,7 @@ def run_ablation(
                 models=[s.model for s in steps if s.model is not None],
                 ms_per_frame=ms,
                 pipeline_cfg=cfg,
+                verifications=[s.verification for s in steps if s.verification is not None],
             )
             ev = evaluate(run, radii=radii, peers=(), exclusion_m=exclusion_m)
             for key, block in ev.results.items():

@@ -3,8 +3,11 @@
 * **Node level** — at frame t the filter names `Belief.node_id` when `Belief.relocalized` (the MAP
   state is a mapped node, not T^0); otherwise it claims nothing. The confidence swept for the PR
   curve is `Belief.confidence` (the filter's published event confidence; `score="prob"` uses the
-  MAP posterior instead).
-* **Frame level** — ours names the frame of the matched node nearest to frame t in eigenspace.
+  MAP posterior instead). With geometric verification (`hiermap.verify`) the method's claim is
+  `Verification.node_id` (NO_NODE: no claim) and its confidence `Verification.confidence`
+  (`verified_node_matches`); the filter alone is still scored, as `hiermap_unverified`.
+* **Frame level** — verified: the stored frame the scan registered to (`Verification.matched_seq`).
+  Unverified: ours names the frame of the matched node nearest to frame t in eigenspace.
   Recorded eigenframes come from different model versions (the basis is rebuilt at every submap
   shift), so they are not comparable across versions; every frame is therefore **re-projected with
   the final eigen model** of the run: `W = Uᵀ(s − Ψ)` with `s` from the pipeline's own
@@ -20,7 +23,7 @@ import numpy as np
 
 from hiermap.errors import InputError
 from hiermap.eval.protocol import Matches
-from hiermap.types import Belief, EigenModel, Frame, Label
+from hiermap.types import Belief, EigenModel, Frame, Label, Verification
 
 SCORES = ("confidence", "prob")
 
@@ -52,6 +55,36 @@ def node_matches(beliefs: Sequence[Belief], frames: Sequence[Frame], score: str 
         target[i] = b.node_id
         conf[i] = b.confidence if score == "confidence" else b.prob
     return Matches(target, conf, "node")
+
+
+def verified_node_matches(verifications: Sequence[Verification], frames: Sequence[Frame]) -> Matches:
+    """Node-level answer of the verified method: `Verification.node_id` with its confidence."""
+    by_seq = {v.seq: v for v in verifications}
+    n = len(frames)
+    target = np.full(n, -1, dtype=np.int64)
+    conf = np.full(n, -np.inf)
+    for i, f in enumerate(frames):
+        v = by_seq.get(f.seq)
+        if v is None or v.node_id < 0:
+            continue
+        target[i] = v.node_id
+        conf[i] = v.confidence
+    return Matches(target, conf, "node")
+
+
+def verified_frame_matches(node_m: Matches, verifications: Sequence[Verification],
+                           frames: Sequence[Frame]) -> Matches:
+    """Frame-level answer of the verified method: the frame index of `Verification.matched_seq`
+    (−1 when the claim has no registered frame or that frame is not in `frames`)."""
+    index = {f.seq: i for i, f in enumerate(frames)}
+    by_seq = {v.seq: v for v in verifications}
+    target = np.full(len(frames), -1, dtype=np.int64)
+    for i, f in enumerate(frames):
+        v = by_seq.get(f.seq)
+        if v is not None and v.node_id >= 0 and v.matched_seq >= 0 and node_m.target[i] >= 0:
+            target[i] = index.get(v.matched_seq, -1)
+    score = np.where(target >= 0, node_m.score, -np.inf)
+    return Matches(target, score, "frame")
 
 
 def reproject(frames: Sequence[Frame], model: EigenModel, pipeline_cfg: object | None = None) -> np.ndarray:

@@ -8,8 +8,10 @@ same frames, and scores all of them at node and frame level for each radius. The
                     "scan_context": {...}, ...},
      "radius_5.0": {...}}
 
-where the scores are `recall_at_100p`, `f1_max`, `pr_auc`, `n_revisits`, `n_claims`, `ms_per_frame`
-and the localization error `loc_*` of the named node on revisits (see `protocol`, `scoring`).
+When the run has verifications (`RunOutputs.verifications`, the verify stage ran) "hiermap" is the
+verified method and "hiermap_unverified" the filter alone, so the gain is visible. The scores are
+`recall_at_100p`, `f1_max`, `pr_auc`, `n_revisits`, `n_claims`, `ms_per_frame` and the localization
+error `loc_*` of the named node on revisits (see `protocol`, `scoring`).
 """
 
 from __future__ import annotations
@@ -26,10 +28,11 @@ from hiermap.eval.groundtruth import GroundTruth, build_ground_truth, gt_poses
 from hiermap.eval.protocol import Matches, MethodScores, frames_to_nodes, score_method
 from hiermap.peers import PEER_NAMES
 from hiermap.peers.base import PeerResult
-from hiermap.types import Belief, EigenModel, Frame, Label, LoopEvent
+from hiermap.types import Belief, EigenModel, Frame, Label, LoopEvent, Verification
 
 log = logging.getLogger(__name__)
 OURS = "hiermap"
+OURS_UNVERIFIED = "hiermap_unverified"
 
 
 @dataclass(frozen=True)
@@ -43,6 +46,8 @@ class RunOutputs:
     loop_events: Sequence[LoopEvent] = ()
     ms_per_frame: float = float("nan")
     pipeline_cfg: object | None = None  # hiermap.pipeline.PipelineConfig
+    verifications: Sequence[Verification] = ()  # empty: the verify stage did not run
+    verify_ms_per_frame: float = float("nan")  # part of ms_per_frame spent verifying (NaN: unknown)
 
 
 @dataclass
@@ -116,6 +121,12 @@ def evaluate(
     )
     matches: dict[str, dict[str, Matches]] = {"node": {OURS: node_m}, "frame": {OURS: frame_m}}
     ms = {OURS: float(run.ms_per_frame)}
+    if run.verifications:
+        ver_m = ours_mod.verified_node_matches(run.verifications, frames)
+        matches["node"] = {OURS: ver_m, OURS_UNVERIFIED: node_m}
+        matches["frame"] = {OURS: ours_mod.verified_frame_matches(ver_m, run.verifications, frames),
+                            OURS_UNVERIFIED: frame_m}
+        ms[OURS_UNVERIFIED] = float(run.ms_per_frame) - float(run.verify_ms_per_frame)
     for p in peers:
         if on_progress:
             on_progress(p)

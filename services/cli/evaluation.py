@@ -25,7 +25,9 @@ EVAL_HELP = (
     "Reads OUT (from `hiermap run`), builds the ground-truth revisits from the reference poses "
     "(candidates > --exclusion-m of travel back, within --radius metres and 1 rad), runs the peers "
     "(scan_context, histogram, hist_icp, eigen_nn, seqslam) and prints recall at 100 % precision, "
-    "F1max, PR-AUC and ms/frame per method and radius, at node level (frame level in the JSON).\n\n"
+    "F1max, PR-AUC and ms/frame per method and radius, at node level (frame level in the JSON). When the "
+    "run verified the filter's claims (verify.enabled, the default) `hiermap` is the verified method and "
+    "`hiermap_unverified` the filter alone.\n\n"
     "Example:  hiermap eval out/intel_run.mcap --json out/intel.json --plots out/intel_plots "
     "--radius 3 --radius 5"
 )
@@ -46,7 +48,8 @@ TABLE_HELP = (
     "Example:  hiermap eval-table out/intel.json out/aces.json > table.md"
 )
 
-METHOD_ORDER = ("hiermap", "scan_context", "histogram", "hist_icp", "eigen_nn", "seqslam")
+METHOD_ORDER = ("hiermap", "hiermap_unverified", "scan_context", "histogram", "hist_icp", "eigen_nn",
+                "seqslam")
 
 
 def results_markdown(docs: dict[str, dict]) -> str:
