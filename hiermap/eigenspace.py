@@ -52,6 +52,20 @@ def sign_fix(U: np.ndarray) -> np.ndarray:
     return U * signs
 
 
+def _put_row(buf: np.ndarray, k: int, row: np.ndarray) -> np.ndarray:
+    """Write row k of a growing (capacity, width) buffer, doubling the capacity when full.
+
+    The new buffer comes from np.zeros (pages are mapped lazily), so a growth copies only the k rows
+    in use instead of writing the whole doubled array (a 500-submap scatter is 130 MB).
+    """
+    if k == buf.shape[0]:
+        grown = np.zeros((max(2 * k, 8), buf.shape[1]), buf.dtype)
+        grown[:k] = buf[:k]
+        buf = grown
+    buf[k] = row
+    return buf
+
+
 class Eigenspace:
     """Projects frames into the map space and rebuilds it at submap shifts (one object, one `step`)."""
 
@@ -83,7 +97,7 @@ class Eigenspace:
         self._node_S1: np.ndarray | None = None
         self._node_ids: list[int] = []
         self._node_counts: list[int] = []
-        self._node_means: list[np.ndarray] = []
+        self._node_means = np.zeros((0, 0))  # (capacity, d) mean raw frame of each completed node
         self._version = 0
         self._mean = np.zeros(0)
         self._U = np.zeros((0, 0))
@@ -119,7 +133,8 @@ class Eigenspace:
             if self._node_n > 0:
                 self._node_ids.append(self._node_id)
                 self._node_counts.append(self._node_n)
-                self._node_means.append(self._node_S1 / self._node_n + self._K)
+                self._node_means = _put_row(self._node_means, len(self._node_ids) - 1,
+                                            self._node_S1 / self._node_n + self._K)
             self._node_id, self._node_n, self._node_S1 = label.node_id, 0, np.zeros(self._d)
         if label.submap_id != self._cur_id:
             if self._cur_id >= 0 and self._cur_n > 0:
@@ -148,6 +163,7 @@ class Eigenspace:
         self._packing = (iu, ju, iu + ju * d, iu * d + ju, diag_pos)
         self._scatter = np.zeros((8, d * (d + 1) // 2), np.float32)
         self._ex = np.zeros((64, d), np.float32)
+        self._node_means = np.zeros((64, d))
 
     def _keep_exemplar(self, s: np.ndarray, label: Label) -> None:
         spacing = self.cfg.exemplar_spacing_m
@@ -156,10 +172,7 @@ class Eigenspace:
         new_node = not self._ex_nodes or self._ex_nodes[-1] != label.node_id
         if not (new_node or label.travelled_m - self._ex_last_m >= spacing):
             return
-        k = len(self._ex_nodes)
-        if k == self._ex.shape[0]:
-            self._ex = np.concatenate([self._ex, np.zeros((max(64, k), s.shape[0]), np.float32)])
-        self._ex[k] = s
+        self._ex = _put_row(self._ex, len(self._ex_nodes), s)
         self._ex_nodes.append(label.node_id)
         self._ex_last_m = label.travelled_m
 
@@ -170,10 +183,7 @@ class Eigenspace:
         # M_i = S2 − f·m mᵀ on the packed upper triangle only (S2 is Fortran-ordered, so its flat view
         # is free); the same elementwise operations as the full d×d form, so the same values.
         packed = S2.ravel(order="F")[flat_f] - f * (m[iu] * m[ju])
-        k = len(self._ids)
-        if k == self._scatter.shape[0]:
-            self._scatter = np.concatenate([self._scatter, np.zeros_like(self._scatter)])
-        self._scatter[k] = packed
+        self._scatter = _put_row(self._scatter, len(self._ids), packed)
         self._ids.append(self._cur_id)
         self._counts.append(f)
         self._means.append(m + self._K)
@@ -211,7 +221,7 @@ class Eigenspace:
         tr = (self._scatter[:k] @ P2.astype(np.float32)).astype(np.float64) if k else np.zeros(0)
         spreads = np.where(counts > 1, np.maximum(tr, 0.0) / np.maximum(counts - 1, 1), 0.0)
         means = (np.asarray(self._means) - self._mean) @ U
-        node_means = (np.asarray(self._node_means) - self._mean) @ U
+        node_means = (self._node_means[: len(self._node_ids)] - self._mean) @ U
         k_ex = len(self._ex_nodes)
         ex_w = None
         if k_ex:
