@@ -215,6 +215,7 @@ class StageRuntime:
             return
         self._triggers_done = pending
         self.diag.extra["resyncs"] = self.diag.extra.get("resyncs", 0) + 1
+        t0 = time.monotonic()
         joiner = self.joiner
         done_default = -1 if joiner.last_seq is None else joiner.last_seq
         for stream, spec in self._inputs.items():
@@ -224,6 +225,10 @@ class StageRuntime:
             self._feed(stream, self.fetch(spec.key, first), recovered=True)
         self._drain_ready()
         self.logic.resync(self)
+        seconds = time.monotonic() - t0
+        (log.warning if seconds > 2.0 else log.info)(
+            "%s/%s: resync %d took %.2f s", self.settings.vehicle, self.logic.name, pending, seconds
+        )
 
     def _feed(self, stream: str, items: list[tuple[bytes, str, int | None]], recovered: bool = False) -> None:
         now = time.monotonic()

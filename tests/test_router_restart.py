@@ -10,13 +10,14 @@ tests/test_services_zenoh.py). Waits are conditions with deadlines.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import pytest
 
 from services.catalog import PIPELINE
 from services.compare import diff_outputs, recorded_messages
-from services.launcher import System, start_system, wait_port
+from services.launcher import LaunchError, System, start_system, wait_port
 from services.observe import collect_status
 
 pytestmark = pytest.mark.zenoh
@@ -77,12 +78,19 @@ def test_router_kill_minus_9_and_restart_mid_replay_equals_offline(tmp_path, off
         )
         obs.wait_for(lambda: obs.belief_seq.get("ugv1", -1) >= 60, 60, "belief 60", system.group.check)
         restart_router(system)
-        obs.wait_for(
-            lambda: all(obs.counter(f"ugv1/{n}", "reconnects", 0) >= 1 for n in SERVICES),
-            60,
-            "every service reconnected",
-            system.group.check,
-        )
+        t_back = time.monotonic()
+
+        def not_reconnected() -> list[str]:
+            return [n for n in SERVICES if obs.counter(f"ugv1/{n}", "reconnects", 0) < 1]
+
+        try:
+            obs.wait_for(lambda: not not_reconnected(), 60, "every service reconnected", system.group.check)
+        except LaunchError as exc:
+            tails = {n: system.children[f"ugv1/{n}"].tail(15) for n in not_reconnected()}
+            raise AssertionError(
+                f"{exc}: {not_reconnected()} did not report a reconnect; logs: {tails}"
+            ) from None
+        print(f"every service reconnected {time.monotonic() - t_back:.2f} s after the new router listened")
         wait_recorded(system, ref)
         status = collect_status(system.session, "hiermap")  # fresh counters, not the last periodic ones
         diags = {n: status[f"ugv1/{n}"]["diag"].counters for n in SERVICES}
