@@ -8,8 +8,9 @@ schemas and codec bytes the distributed recorder writes, via `RecordingWriter.wr
   odometry and ground-truth channels that `write_frame` adds;
 * `<p>/<v>/label`, `eigen/frame`, `eigen/model` (on each rebuild), `belief`, `loop`, and `verify`
   (one `Verification` per frame, unless the config sets `verify.enabled: false`);
-* `<p>/<v>/diag` — one Diagnostics message at the end: frames, rejected frames, and the per-frame
-  latency of `HierMapper.step` (mean/p50/p99/max ms) that `hiermap eval` reports as ms/frame;
+* `<p>/<v>/diag` — one Diagnostics message at the end: frames, rejected frames, verified frames,
+  the time spent in the verify stage (`verify_us_total`, µs) and the per-frame latency of
+  `HierMapper.step` (mean/p50/p99/max ms) that `hiermap eval` reports as ms/frame;
 * `/<v>/graph` — a `foxglove.SceneUpdate` topological graph (nodes as spheres at their dead-reckoned
   positions coloured by the current belief, consecutive nodes joined, confirmed loop closures as
   red lines), written every `scene_every` frames and at the end (not every frame: files stay small);
@@ -114,6 +115,21 @@ def scene_update(node_xy: dict[int, np.ndarray], belief: Any, loops: Sequence[tu
     return {"deletions": [], "entities": [entity]}
 
 
+class _TimedVerifier:
+    """Wraps the pipeline's verifier to add up the time its `step` takes (the verify share of ms/frame)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.total_s = 0.0
+
+    def step(self, *args: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return self.inner.step(*args)
+        finally:
+            self.total_s += time.perf_counter() - t0
+
+
 @dataclass(frozen=True)
 class RunSummary:
     frames: int
@@ -162,6 +178,9 @@ def run_offline(
     meta = {"source": str(src), "source_metadata": json.dumps(meta_in), "config": cfg.model_dump_json(),
             "runner": "services.offline", "scene_every": str(scene_every)}
     mapper = HierMapper(cfg)
+    timed = None
+    if mapper.verifier is not None:
+        timed = mapper.verifier = _TimedVerifier(mapper.verifier)
     lat: list[float] = []
     rejected = 0
     verified = 0
@@ -207,6 +226,8 @@ def run_offline(
                 on_frame(i + 1, len(frames))
         arr = np.array(lat) if lat else np.zeros(1)
         counters = {"frames": len(frames), "processed": len(lat), "verified": verified}
+        if timed is not None:
+            counters["verify_us_total"] = int(round(timed.total_s * 1e6))
         counters.update({f"loop_{k}": c for k, c in events.items()})
         diag = m.Diagnostics(
             vehicle=v, service=SERVICE, seq=int(frames[-1].seq), stamp_s=float(frames[-1].stamp_s),
@@ -227,9 +248,7 @@ def read_run(path: str | Path, *, vehicle: str | None = None) -> Any:
     """The recorded outputs of one vehicle in an MCAP (from `hiermap run` or the distributed
     recorder) as a `hiermap.eval.suite.RunOutputs`: frames, labels, beliefs, eigen models, loop
     events, verifications (empty when the run had verify disabled), the offline runner's ms/frame
-    (NaN when absent) and the effective config (metadata)."""
-    import dataclasses
-
+    and its verify share (NaN when absent) and the effective config (metadata)."""
     from hiermap.eval.suite import RunOutputs
     from hiermap.pipeline import PipelineConfig
     from schemas.keys import Keys
@@ -249,21 +268,19 @@ def read_run(path: str | Path, *, vehicle: str | None = None) -> Any:
             f"`hiermap run REC.mcap -o OUT.mcap` (or a distributed recording), not the input recording"
         )
     by_seq = lambda msgs: sorted(msgs, key=lambda x: x.seq)  # noqa: E731
-    ms = float("nan")
+    ms = verify_ms = float("nan")
     for d in got[keys.diag]:
         if d.service == SERVICE and d.latency_count:
             ms = float(d.latency_mean_ms)
+            if "verify_us_total" in d.counters:
+                verify_ms = d.counters["verify_us_total"] / 1e3 / d.latency_count
     cfg = None
     if "config" in meta:
         try:
             cfg = PipelineConfig.model_validate_json(meta["config"])
         except Exception as exc:
             raise InputError(f"{path}: metadata 'config' is not a valid PipelineConfig ({exc})") from None
-    extra: dict[str, Any] = {}
-    if "verifications" in {f.name for f in dataclasses.fields(RunOutputs)}:
-        extra["verifications"] = [x.to_core() for x in by_seq(got[keys.verify])]
     return RunOutputs(
-        **extra,
         frames=frames,
         labels=[x.to_core() for x in by_seq(got[keys.label])],
         beliefs=[x.to_core() for x in by_seq(got[keys.belief])],
@@ -271,4 +288,6 @@ def read_run(path: str | Path, *, vehicle: str | None = None) -> Any:
         loop_events=[x.to_core() for x in got[keys.loop]],
         ms_per_frame=ms,
         pipeline_cfg=cfg,
+        verifications=[x.to_core() for x in by_seq(got[keys.verify])],
+        verify_ms_per_frame=verify_ms,
     )

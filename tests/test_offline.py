@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from schemas.recording import RecordingWriter, read_frames, read_metadata, recording_info
@@ -148,15 +149,14 @@ def test_run_with_verify_disabled_writes_no_verify_channel(short: Path, tmp_path
     ch = recording_info(out)["channels"]
     assert "hiermap/ugv1/verify" not in ch and ch["hiermap/ugv1/belief"]["count"] == N
     run = read_run(out)
-    assert list(getattr(run, "verifications", [])) == []
+    assert list(run.verifications) == [] and np.isnan(run.verify_ms_per_frame)
 
 
 def test_read_run_returns_the_recorded_verifications(run_out: Path) -> None:
     from services.offline import read_run
 
     run = read_run(run_out)
-    if not hasattr(run, "verifications"):
-        pytest.skip("hiermap.eval.suite.RunOutputs has no `verifications` field yet")
     vs = run.verifications
     assert [v.seq for v in vs] == [b.seq for b in run.beliefs]
     assert any(v.matched_seq >= 0 for v in vs)
+    assert 0 < run.verify_ms_per_frame < run.ms_per_frame  # the verify share of the step time
