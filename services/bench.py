@@ -82,7 +82,7 @@ def verify_figures(system: Any, last_seq: int, frames: int, timeout_s: float) ->
     """The verify stage, measured apart from the frame → belief path it trails: waits for its last
     verification, then frames/s from the first belief to the last verification (launcher clock),
     the tail after the last belief, the largest lag in frames seen, its diag latency (first input
-    part received → verification published) and its time inside `Verifier.step` per frame."""
+    part received → verification published) and the CPU time of `Verifier.step` per frame."""
     obs = system.observer
     obs.wait_for(lambda: obs.verify_seq.get("ugv1", -1) >= last_seq, timeout_s, "the last verification",
                  system.group.check)
@@ -179,7 +179,7 @@ def verify_table(thr: dict[str, float], lat: dict[str, float], hz: float) -> Any
         ("largest lag behind the beliefs, frames", "max_lag_frames", "{:.0f}"),
         ("latency p50 ms (frame in → verification out)", "latency_p50_ms", "{:.2f}"),
         ("latency p99 ms", "latency_p99_ms", "{:.2f}"),
-        ("Verifier.step ms/frame", "step_ms", "{:.2f}"),
+        ("Verifier.step CPU ms/frame", "step_ms", "{:.2f}"),
         ("frames verified (a claim checked)", "verified", "{:.0f}"),
     ]
     for name, key, fmt in rows:

@@ -21,7 +21,7 @@ With `verify.enabled: false` in the pipeline config the process runs but publish
 offline pipeline then has no verifications either); diag `verify_enabled` says which.
 
 Diag counters: `verify_enabled`, `verified` (frames with a claim checked: node_id != -1),
-`verify_ms_total` (time inside `Verifier.step`), `belief_seq` (newest belief received) and
+`verify_ms_total` (CPU time of `Verifier.step`, ms), `belief_seq` (newest belief received) and
 `lag_frames` (belief_seq − last verified seq: how far the verifier trails the filter).
 """
 
@@ -84,10 +84,10 @@ class VerifyStage(StageLogic):
         self.last_seq = seq
         if not self.enabled:
             return []
-        t0 = time.perf_counter()
         frame, label, belief = (parts[k].to_core() for k in ("frame", "label", "belief"))
+        t0 = time.thread_time()  # CPU time of this thread: a wall clock would count preemption (nice 10)
         ver = self.verifier.step(frame, label, belief)
-        self.step_ms += (time.perf_counter() - t0) * 1e3
+        self.step_ms += (time.thread_time() - t0) * 1e3
         self.verified += int(ver.node_id != NO_NODE)
         return [("verification", m.Verification.from_core(ver, vehicle=self.vehicle))]
 
