@@ -135,8 +135,11 @@ services:
     environment: *ugv1
     volumes: *mounts
     healthcheck:
+      # healthy once the replay is done: UGV 1 maps first, then UGV 2 drives (ugv2-ingest waits);
+      # the long start period keeps a replay in progress from counting as unhealthy
       <<: *health
-      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv1", "--service", "ingest"]
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv1", "--service", "ingest", "--done"]
+      start_period: 3600s
     depends_on:
       router: {condition: service_started}
       ugv1-segmentation: {condition: service_healthy}
@@ -208,7 +211,7 @@ services:
       - --replay
       - ${UGV2_RECORDING:-/recordings/fleet.mcap}
       - --wait-for
-      - segmentation,eigenspace,bayes,lcai,recorder
+      - segmentation,eigenspace,bayes,lcai,crossloc,recorder
     environment: *ugv2
     volumes: *mounts
     healthcheck:
@@ -221,7 +224,9 @@ services:
       ugv2-bayes: {condition: service_healthy}
       ugv2-lcai: {condition: service_healthy}
       ugv2-recorder: {condition: service_healthy}
+      ugv2-crossloc: {condition: service_healthy}
       uav1: {condition: service_healthy}
+      ugv1-ingest: {condition: service_healthy}  # UGV 1's replay is done: its map is published
 
   # ---------------------------------------------------------------- the scenario's check
   operator-check:

@@ -159,8 +159,14 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         vehicle: str = typer.Option(..., "--vehicle", help="Vehicle (or UAV) the service runs for."),
         prefix: str = typer.Option("hiermap", "--prefix", help="Key prefix."),
         timeout: float = typer.Option(3.0, "--timeout", min=0.1, help="Seconds to wait for the token."),
+        done: bool = typer.Option(
+            False, "--done", help="Also require its diag counter done=1 (an ingest whose replay is done)."
+        ),
     ) -> None:
         """Exit 0 if the service holds its liveliness token <prefix>/<vehicle>/alive/<service>, else 1.
+
+        With --done also its diag (<prefix>/<vehicle>/diag) must say done=1: the ingest of a vehicle
+        that must finish first (deploy/docker-compose.yml: UGV 1 maps, then UGV 2 drives).
 
         The container healthcheck of deploy/docker-compose.yml (and of `hiermap compose-run`). The
         Zenoh session comes from $ZENOH_CONFIG (or HIERMAP_CONNECT), i.e. the container's own
@@ -181,6 +187,28 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         )
         with open_session(conf) as session:
             alive = any(r.ok is not None for r in session.liveliness().get(key, timeout=timeout))
-        typer.echo(f"{key}: {'alive' if alive else 'not alive'}")
-        if not alive:
+            finished = not done or (alive and _says_done(session, prefix, vehicle, service, timeout))
+        typer.echo(f"{key}: {'alive' if alive else 'not alive'}{'' if finished else ', not done'}")
+        if not (alive and finished):
             raise SystemExit(1)  # (typer.Exit codes are dropped by main's standalone_mode=False)
+
+
+def _says_done(session: object, prefix: str, vehicle: str, service: str, timeout: float) -> bool:
+    """True if `service` of `vehicle` answers its diag query with the counter done=1."""
+    import zenoh
+
+    from schemas import messages as m
+    from schemas.keys import Keys
+    from services import wire
+
+    key = Keys(prefix=prefix, vehicle=vehicle).diag
+    for reply in session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):  # type: ignore[attr-defined]
+        if reply.ok is None:
+            continue
+        try:
+            diag = wire.decode(reply.ok.payload.to_bytes(), str(reply.ok.encoding), m.Diagnostics)
+        except Exception:  # another participant's bad reply says nothing about this service
+            continue
+        if diag.service == service and diag.counters.get("done") == 1:
+            return True
+    return False
