@@ -123,3 +123,24 @@ def test_node_means_and_exemplars_equal_direct_projection() -> None:
     expect = [i for i in range(m.seq) if i % 13 == 0 or (i % 13) % 3 == 0]
     np.testing.assert_array_equal(m.exemplar_nodes[: len(expect)], nodes[expect])
     np.testing.assert_allclose(m.exemplar_w[: len(expect)], (X[expect] - m.mean) @ m.basis, atol=1e-3)
+
+
+def test_buffers_grow_past_their_capacity_without_changing_values() -> None:
+    """100 submaps/nodes and 200 exemplars: the scatter (8 rows), node-mean and exemplar (64 rows)
+    buffers double several times; every Gaussian and projection still equals the direct one."""
+    frames, labels = make_stream(400, seed=6, submap_len=4)
+    cfg = EigenspaceConfig(n_components=8, feature="ranges", clip_range_m=None, exemplar_spacing_m=2.0)
+    es = Eigenspace(cfg)
+    m = None
+    for f, lb in zip(frames, labels, strict=True):
+        m = es.step(f, lb)[1] or m
+    X = np.array([f.ranges_m for f in frames], dtype=np.float64)
+    nodes = np.array([lb.node_id for lb in labels])
+    assert len(m.submap_ids) == 99 and len(m.exemplar_nodes) >= 190
+    for row, nid in enumerate(m.node_ids):
+        W = (X[nodes == nid] - m.mean) @ m.basis
+        np.testing.assert_allclose(m.node_means[row], W.mean(0), atol=1e-8)
+        assert m.submap_spreads[row] == pytest.approx(np.sum((W - W.mean(0)) ** 2) / (len(W) - 1), rel=1e-4)
+    ex = [i for i in range(m.seq) if i % 4 in (0, 2)]  # node starts, then every 2 m
+    np.testing.assert_array_equal(m.exemplar_nodes, nodes[ex])
+    np.testing.assert_allclose(m.exemplar_w, (X[ex] - m.mean) @ m.basis, atol=1e-3)

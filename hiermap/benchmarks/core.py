@@ -6,7 +6,10 @@ Three measurements, all on seeded synthetic 361-beam frames (hiermap.benchmarks.
   excluding the rebuild frames; the stages are driven exactly as in the pipeline;
 * eigenspace rebuild time against the number of stored frames (same number of submaps), which the
   running sums make flat (method.md §2 Decision);
-* peak traced memory (tracemalloc) and max RSS of a full HierMapper run over `memory_frames` frames.
+* peak traced memory (tracemalloc) and max RSS of a full HierMapper run over `memory_frames` frames;
+* the Bayes filter's step cost against the size of the map (`filter_map_costs`: n mapped nodes with
+  5 exemplars each, i.e. n × 10 m of travel at the default 2 m exemplar spacing), which the
+  node-exemplar likelihood makes O(n): one float32 mat-vec over the exemplars per frame.
 
 Step and rebuild times are this process's CPU time (`time.process_time`, so a busy shared machine
 does not count other processes' slices against us); the memory run reports wall-clock seconds.
@@ -27,7 +30,7 @@ from hiermap.bayes import TopologicalFilter
 from hiermap.eigenspace import Eigenspace, EigenspaceConfig
 from hiermap.pipeline import HierMapper
 from hiermap.segmentation import Segmenter
-from hiermap.types import Frame, Label
+from hiermap.types import EigenFrame, EigenModel, Frame, Label
 
 STEP_M = 1.0
 
@@ -144,3 +147,53 @@ def peak_memory(n_frames: int = 100_000, submap_len: int = 200, n_beams: int = 3
     tracemalloc.stop()
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return peak / 2**20, rss_mb, dt
+
+
+def synthetic_model(n_nodes: int, n_components: int = 40, per_node: int = 5, n_beams: int = 361,
+                    seed: int = 0) -> EigenModel:
+    """A seeded EigenModel with one 10-frame submap per node and `per_node` exemplars around each node."""
+    rng = np.random.default_rng(seed)
+    lam = n_components
+    means = 3.0 * rng.standard_normal((n_nodes, lam))
+    ex = np.repeat(means, per_node, axis=0) + rng.standard_normal((n_nodes * per_node, lam))
+    ids = np.arange(n_nodes, dtype=np.int64)
+    return EigenModel(version=1, seq=0, mean=np.zeros(n_beams), basis=np.zeros((n_beams, lam)),
+                      submap_ids=ids, submap_means=means, submap_spreads=np.full(n_nodes, 40.0),
+                      submap_counts=np.full(n_nodes, 10, np.int64), eigenvalues=np.ones(lam), node_ids=ids,
+                      node_means=means, node_counts=np.full(n_nodes, 10, np.int64),
+                      exemplar_nodes=np.repeat(ids, per_node), exemplar_w=ex)
+
+
+def filter_map_costs(n_nodes: tuple[int, ...] = (500, 2_000, 10_000), n_measure: int = 1000,
+                     n_components: int = 40, seed: int = 0,
+                     progress: Callable[[int, int], None] | None = None) -> list[tuple[int, int, StageCost]]:
+    """[(mapped nodes, exemplars, Bayes step cost)] with a map of n nodes (frames 1 m apart, 10 m nodes).
+
+    The filter first follows the n nodes' labels without a model (cheap), then gets the synthetic
+    model and is timed over `n_measure` frames of new travel whose eigenframes lie near the mapped
+    nodes' (so the posterior moves as on a revisit).
+    """
+    rows = []
+    for n in n_nodes:
+        tf = TopologicalFilter()
+        model = synthetic_model(n, n_components, seed=seed)
+        warm = 10 * n + 30
+        for i in range(warm):
+            sub = i // 10
+            tf.step(Label(i, sub, sub, i % 10 == 0, i % 10 == 0, "", 0.0, 0.0, float(i), np.zeros(3)),
+                    EigenFrame(i, 0, np.zeros(n_components)), None)
+        rng = np.random.default_rng(seed + 1)
+        times = []
+        for j in range(n_measure + 1):
+            i = warm + j
+            lab = Label(i, n + 3, n + 3 + j // 10, False, j % 10 == 0 and j > 0, "", 0.0, 0.0, float(i),
+                        np.zeros(3))
+            w = model.submap_means[(j // 10) % n] + rng.standard_normal(n_components)
+            t0 = time.process_time()
+            tf.step(lab, EigenFrame(i, 1, w), model if j == 0 else None)
+            if j:  # the first step takes the model (its one-off kernel set-up)
+                times.append(time.process_time() - t0)
+            if progress is not None and j % 200 == 0:
+                progress(j, n_measure)
+        rows.append((n, int(model.exemplar_nodes.shape[0]), _stats("bayes filter", times)))
+    return rows
