@@ -1,10 +1,11 @@
 """`hiermap up --replay REC`: the README's main job, end to end through separate processes.
 
 Starts the router and, per vehicle, segmentation, eigenspace, bayes, verify, lcai and recorder (plus
-the uav service when the recording holds an aerial image), waits for their liveliness, starts the
-ingest, follows the beliefs with a progress bar until the ingest reports the last frame
-acknowledged and the recorder holds the last belief and the last verification, prints the summary,
-stops everything.
+the uav service when the recording holds an aerial image, and with `crossloc="ugv2:ugv1"` the
+crossloc stage of ugv2 against ugv1's map), waits for their liveliness, starts the ingest (with
+crossloc: the peers' replays first, to their end, then the relocalizing vehicles'), follows the
+beliefs with a progress bar until the ingest reports the last frame acknowledged and the recorder
+holds the last belief and the last verification, prints the summary, stops everything.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ def run_up(
     log_dir: str | None = None,
     timeout_s: float | None = None,
     window: int | None = None,
+    crossloc: str | None = None,
 ) -> dict[str, dict[str, Any]]:
     from rich.console import Console
 
@@ -59,10 +61,11 @@ def run_up(
             timeout_s = replay_deadline_s(info, rate, hz, limit)
     if pipeline_config and not Path(pipeline_config).is_file():
         raise InputError(f"--pipeline-config {pipeline_config!r} does not exist")
+    pairs = parse_crossloc(crossloc, vs)
 
     def extra(name: str, vehicle: str) -> list[str]:
         args: list[str] = []
-        if pipeline_config and name in ("segmentation", "eigenspace", "bayes", "verify"):
+        if pipeline_config and name in ("segmentation", "eigenspace", "bayes", "verify", "crossloc"):
             args += ["--pipeline-config", pipeline_config]
         if name == "recorder" and record:
             args += ["-o", record_path(record, vehicle, vs)]
@@ -79,6 +82,9 @@ def run_up(
     ) as system:
         if has_image:
             system.start_uav(str(replay))
+        for v, peer in pairs:
+            system.start_service("crossloc", v, ["--peer", peer, *extra("crossloc", v)])
+        system.observer.wait_alive({f"{v}/crossloc" for v, _ in pairs}, 120.0, system.group.check)
         console.print(f"router {system.endpoint}; services up in {time.monotonic() - t_start:.1f} s")
         console.print(status_table(collect_status(system.session, prefix, 1.0)))
         if not replay:
@@ -87,20 +93,43 @@ def run_up(
                 system.group.check()
                 time.sleep(0.5)  # idle supervision loop of a long-running deployment
         t_replay = time.monotonic()
-        for v in vs:
-            args = ["--replay", str(replay), "--rate", rate, "--wait-for", ",".join(PIPELINE)]
-            if hz:
-                args += ["--hz", str(hz)]
-            if limit:
-                args += ["--limit", str(limit)]
-            if window:
-                args += ["--window", str(window)]
-            system.start_service("ingest", v, args)
-        follow(system, vs, timeout_s or 600.0, console)
+        relocalizing = {v for v, _ in pairs}
+        for wave in ([v for v in vs if v not in relocalizing], [v for v in vs if v in relocalizing]):
+            for v in wave:  # the peers map first: a relocalizing vehicle sees their whole map
+                stages = [*PIPELINE, "crossloc"] if v in relocalizing else list(PIPELINE)
+                args = ["--replay", str(replay), "--rate", rate, "--wait-for", ",".join(stages)]
+                if hz:
+                    args += ["--hz", str(hz)]
+                if limit:
+                    args += ["--limit", str(limit)]
+                if window:
+                    args += ["--window", str(window)]
+                system.start_service("ingest", v, args)
+            if wave:
+                follow(system, wave, timeout_s or 600.0, console)
         elapsed = time.monotonic() - t_replay
         summary = summarise(system, vs, elapsed)
+        status = collect_status(system.session, prefix, 2.0) if pairs else {}
+        for v, peer in pairs:
+            diag = status.get(f"{v}/crossloc", {}).get("diag")
+            summary[v][f"cross_loops_{peer}"] = diag.counters.get("cross_loops_confirmed", 0) if diag else 0
         print_summary(summary, console, record, vs)
+        for v, peer in pairs:
+            console.print(f"{v} in {peer}'s map: {summary[v][f'cross_loops_{peer}']} cross loops confirmed "
+                          f"(`hiermap fleet-map` while running shows them)")
     return summary
+
+
+def parse_crossloc(spec: str | None, vehicles: list[str]) -> list[tuple[str, str]]:
+    """`"ugv2:ugv1[,ugv3:ugv1]"` -> [(vehicle, peer), ...]; both must be among `vehicles`."""
+    pairs = []
+    for item in filter(None, (x.strip() for x in (spec or "").split(","))):
+        v, sep, peer = item.partition(":")
+        if not sep or v not in vehicles or peer not in vehicles or v == peer:
+            raise InputError(f"--crossloc {item!r}: give VEHICLE:PEER, two different vehicles of --vehicles "
+                             f"{','.join(vehicles)} (e.g. --vehicles ugv1,ugv2 --crossloc ugv2:ugv1)")
+        pairs.append((v, peer))
+    return pairs
 
 
 def replay_deadline_s(info: dict[str, Any], rate: str, hz: float | None, limit: int | None) -> float:

@@ -387,3 +387,39 @@ def test_fleet_expectations_name_what_is_unmet() -> None:
     late = unmet(merged("lcai", 3, 30), expect, {**nodes, "ugv2": SimpleNamespace(seq=40)})
     assert late == ["ugv2: node answer at seq 40, replay ends at 49",
                     "ugv2: image-registered map at seq 30, replay ends at 49"]
+
+
+def test_up_crossloc_pairs_are_validated() -> None:
+    from services.up import parse_crossloc
+
+    assert parse_crossloc("ugv2:ugv1", ["ugv1", "ugv2"]) == [("ugv2", "ugv1")]
+    assert parse_crossloc(None, ["ugv1"]) == []
+    for bad in ("ugv2", "ugv2:ugv2", "ugv3:ugv1", "ugv2:"):
+        with pytest.raises(InputError, match=f"--crossloc '{bad}': give VEHICLE:PEER"):
+            parse_crossloc(bad, ["ugv1", "ugv2"])
+
+
+UP = """
+import json, sys
+from services.up import run_up
+s = run_up(sys.argv[1], "ugv1,ugv2", crossloc="ugv2:ugv1", log_dir=sys.argv[2])
+print("SUMMARY " + json.dumps(s))
+"""
+
+
+@pytest.mark.slow  # ~50 s: 16 processes, both routes of the bundled fleet recording in full
+@pytest.mark.zenoh
+def test_up_runs_crossloc_after_the_peer_mapped(tmp_path) -> None:
+    """`run_up(..., crossloc="ugv2:ugv1")` (hiermap up): UGV 1 replays to its end, then UGV 2, whose
+    crossloc confirms cross loops in UGV 1's map and the summary counts them (UGV 1 has no crossloc)."""
+    from services.launcher import child_env
+
+    fleet_mcap = Path(__file__).resolve().parents[1] / "recordings" / "fleet.mcap"
+    out = subprocess.run([sys.executable, "-c", UP, str(fleet_mcap), str(tmp_path / "logs")],
+                         capture_output=True, text=True, env=child_env(), timeout=400)
+    line = next((x for x in out.stdout.splitlines() if x.startswith("SUMMARY ")), None)
+    assert line is not None, out.stdout + out.stderr
+    summary = json.loads(line[len("SUMMARY "):])
+    assert summary["ugv1"]["frames"] == 539 and summary["ugv2"]["frames"] == 479
+    assert summary["ugv2"]["cross_loops_ugv1"] >= 1
+    assert "cross_loops_ugv1" not in summary["ugv1"]
