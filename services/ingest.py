@@ -212,15 +212,8 @@ class IngestStage(StageLogic):
         for reply in runtime.session.get(self.keys.belief, timeout=5.0):
             if reply.ok is not None:
                 self._on_belief(reply.ok)
-        replies = runtime.session.get(
-            f"{self.keys.skip_all}?from={self.acked + 1}",
-            target=zenoh.QueryTarget.ALL,
-            consolidation=zenoh.ConsolidationMode.NONE,
-            timeout=runtime.settings.catchup_timeout_s,
-        )
-        for reply in replies:
-            if reply.ok is not None:
-                self._on_skip(reply.ok)
+        for sample in runtime.get_all(f"{self.keys.skip_all}?from={self.acked + 1}"):
+            self._on_skip(sample)
 
     def _await_services(self) -> None:
         wanted = [s for s in self.settings.wait_for.split(",") if s]

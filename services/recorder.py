@@ -154,17 +154,9 @@ class RecorderStage(StageLogic):
         """Catch up: every producer journal, from the start (duplicates of live samples are dropped).
         At start-up, and again after a router restart or when a service (re)appears (services/stage.py):
         what was published while the router was away reached no subscriber."""
-        s = runtime.session
-        assert s is not None
         for sel in (f"{self.keys.base}/**?from=0", f"{self.keys.all_uav_images}?from=0"):
-            for reply in s.get(
-                sel,
-                target=zenoh.QueryTarget.ALL,
-                consolidation=zenoh.ConsolidationMode.NONE,
-                timeout=self.settings.catchup_timeout_s,
-            ):
-                if reply.ok is not None:
-                    self.ingest(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), str(reply.ok.encoding))
+            for sample in runtime.get_all(sel):  # bounded; a timed-out query runs the resync again
+                self.ingest(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
 
     def idle(self, runtime: StageRuntime) -> None:
         with self.lock:

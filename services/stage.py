@@ -30,6 +30,7 @@ import logging
 import queue
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -59,6 +60,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 RESYNC_DEBOUNCE_S = 0.25  # a router restart brings a burst of reconnects and tokens: one resync
+RESYNC_TIMEOUT_S = 10.0  # a resync query that gets no final reply by then is retried (see get_all)
+RESYNC_RETRIES = 3
 
 Item = tuple[str, bytes, str, "int | None", float]  # stream, payload, encoding, prev seq, receive time
 
@@ -139,6 +142,9 @@ class StageRuntime:
         self._last_trigger = 0.0
         self._own_token = keys.alive(logic.name)
         self.skip_output: Output | None = None
+        self.query_timeout_s = settings.catchup_timeout_s  # RESYNC_TIMEOUT_S once the start-up is done
+        self._timed_out = False  # a history query ended by its timeout (retry the resync)
+        self._retries = 0
 
     # ---- lifecycle -------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -170,6 +176,7 @@ class StageRuntime:
             self.logic.setup(self)
             self._catch_up()
             token = session.liveliness().declare_token(self._own_token)
+            self.query_timeout_s = min(s.catchup_timeout_s, RESYNC_TIMEOUT_S)
             log.info(
                 "%s/%s up (catch-up done, last seq %s)", s.vehicle, self.logic.name, self.joiner.last_seq
             )
@@ -225,6 +232,12 @@ class StageRuntime:
             self._feed(stream, self.fetch(spec.key, first), recovered=True)
         self._drain_ready()
         self.logic.resync(self)
+        if self._timed_out and self._retries < RESYNC_RETRIES:
+            self._retries += 1  # some queryable never finalized the query (seen once in ~20 restarts)
+            self.trigger_resync()
+        else:
+            self._retries = 0
+        self._timed_out = False
         seconds = time.monotonic() - t0
         (log.warning if seconds > 2.0 else log.info)(
             "%s/%s: resync %d took %.2f s", self.settings.vehicle, self.logic.name, pending, seconds
@@ -257,20 +270,37 @@ class StageRuntime:
 
         return on_sample
 
-    def fetch(self, key: str, first: int = 0) -> list[tuple[bytes, str, int | None]]:
-        """History of `key` from seq `first` on, as served by its producer's `Output`."""
+    def get_all(self, selector: str) -> Iterator[zenoh.Sample]:
+        """Every reply of every matching queryable (no consolidation), as they stream in. Bounded by
+        `catchup_timeout_s` at start-up and `RESYNC_TIMEOUT_S` afterwards; a query that ends by its
+        timeout makes the current resync run again (up to `RESYNC_RETRIES` times): after a router
+        restart a query was once left without its final reply, which blocked the loop until the
+        timeout."""
         assert self.session is not None
-        out = []
         replies = self.session.get(
-            f"{key}?from={first}",
+            selector,
             target=zenoh.QueryTarget.ALL,
             consolidation=zenoh.ConsolidationMode.NONE,
-            timeout=self.settings.catchup_timeout_s,
+            timeout=self.query_timeout_s,
         )
         for reply in replies:
             if reply.ok is not None:
-                out.append((reply.ok.payload.to_bytes(), str(reply.ok.encoding), prev_of(reply.ok)))
-        return out
+                yield reply.ok
+            elif reply.err is not None and reply.err.payload.to_bytes() == b"Timeout":
+                self._timed_out = True
+                log.warning(
+                    "%s/%s: query %s timed out after %.1f s",
+                    self.settings.vehicle,
+                    self.logic.name,
+                    selector,
+                    self.query_timeout_s,
+                )
+
+    def fetch(self, key: str, first: int = 0) -> list[tuple[bytes, str, int | None]]:
+        """History of `key` from seq `first` on, as served by its producer's `Output`."""
+        return [
+            (s.payload.to_bytes(), str(s.encoding), prev_of(s)) for s in self.get_all(f"{key}?from={first}")
+        ]
 
     def _catch_up(self, first: int = 0, streams: tuple[str, ...] | None = None) -> None:
         """Fetch upstream outputs' history and feed it like live samples (duplicates are dropped)."""
