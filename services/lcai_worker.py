@@ -131,7 +131,7 @@ class JobResult:
 def run_job(job: Job, conf_cfg: Any = None, lcai_cfg: Any = None) -> JobResult:
     """Build the configuration of `job` and optimize it; never raises for bad input."""
     from hiermap.lcai.config import ConfigurationConfig, LcaiConfig
-    from hiermap.lcai.configuration import build_configuration, with_loops
+    from hiermap.lcai.configuration import build_configuration, submap_paths, with_loops
     from hiermap.lcai.optimize import optimize
 
     t0 = time.perf_counter()
@@ -140,13 +140,14 @@ def run_job(job: Job, conf_cfg: Any = None, lcai_cfg: Any = None) -> JobResult:
         conf, clouds = build_configuration(
             job.frames, job.labels, conf_cfg or ConfigurationConfig(), start_pose=job.start_pose
         )
+        paths = submap_paths(job.frames, job.labels, start_pose=job.start_pose)  # on-road term (road.py)
     except HiermapError as exc:
         return JobResult(
             job.trigger, None, [], f"{type(exc).__name__}: {exc}", time.perf_counter() - t0, n_loops
         )
     conf = with_loops(conf, job.loops)
     try:
-        res = optimize(conf, clouds, job.image, lcai_cfg or LcaiConfig())
+        res = optimize(conf, clouds, job.image, lcai_cfg or LcaiConfig(), paths=paths)
     except HiermapError as exc:
         return JobResult(
             job.trigger, conf, clouds, f"{type(exc).__name__}: {exc}", time.perf_counter() - t0, n_loops

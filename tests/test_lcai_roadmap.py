@@ -128,3 +128,22 @@ def test_monaco_energy_prefers_the_truth_with_the_facade_map_and_the_road_term(m
     assert old.parts(gt)["E_ext"] > 0.98 * old.parts(conf.poses)["E_ext"]  # the old failure
     with pytest.raises(LcaiError, match="paths"):
         build_model(conf, clouds, image, cfg, paths=paths[:-1])
+
+
+@pytest.mark.slow
+def test_monaco_lcai_meets_the_issue_targets(monaco) -> None:
+    """Issue #5 on Monaco (≈ 40 s): LCAI ≤ 0.5 × mapping-only, below the Kümmerle-style peer, ≤ 2 px."""
+    from hiermap.lcai.evaluation import evaluate
+    from hiermap.segmentation import SegmentationConfig, Segmenter
+    from schemas.recording import read_frames
+
+    image = monaco[0]
+    frames = list(read_frames(MONACO))
+    seg = Segmenter(SegmentationConfig(min_submap_m=40))
+    labels = [seg.step(f) for f in frames]
+    ev = evaluate(frames, labels, image, methods=("odometry", "mapping_only", "kummerle", "lcai_ga", "lcai"))
+    rms = {k: r.rms_m for k, r in ev.methods.items()}
+    assert rms["lcai"] <= 0.5 * rms["mapping_only"]
+    assert rms["lcai"] < rms["kummerle"]
+    assert rms["lcai"] / image.m_per_px <= 2.0
+    assert rms["lcai"] < rms["odometry"]

@@ -83,7 +83,9 @@ class LcaiConfig(BaseModel):
         "auto", description="on-road likelihood of the vehicle's path; 'auto' = on when the legend is known"
     )
     road_gray: tuple[float, float] | None = Field(None, description="grey band (low, high) of the roads")
-    road_weight: float = Field(1.0, ge=0, description="w_road: weight of the on-road term")
+    road_weight: float = Field(
+        6.0, ge=0, description="w_road: weight of the on-road term (its road_points stand for a whole path)"
+    )
     road_points: int = Field(16, ge=1, description="path points per submap scored by the on-road term")
     # genetic algorithm
     population: int = Field(150, ge=4)

@@ -11,7 +11,8 @@ E_road = w_road · Σ_s Σ_k c(d(L(s) ⊕ p_s,k)), where p_s,k are `road_points`
 dead-reckoned path inside submap s (its local frame, evenly spread along the path), d is the
 distance (pixels) of the projected point to the nearest pixel of the legend's road class (0 on the
 road) and c is the same Gaussian + uniform mixture as the match cost (eq 4.34, per point).
-The snake's force on a path point is the unit vector towards the road (−∇d), zero on the road.
+The snake's force on a path point is −∇d·min(d, 1) pixels: towards the road by the distance to it,
+at most one pixel (no overshoot across a narrow road), zero on the road.
 """
 
 from __future__ import annotations
@@ -53,11 +54,14 @@ def road_distance(image: GeoImage, band: tuple[float, float]) -> np.ndarray:
 def road_cost_and_force(
     image: GeoImage, band: tuple[float, float], sigma_px: float, outlier_ratio: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(cost (H, W) float32 as eq 4.34 of the road distance, force (H, W, 2) unit −∇d in pixel axes)."""
+    """(cost (H, W) float32 as eq 4.34 of the road distance, force (H, W, 2) in pixel axes).
+
+    The force is −∇d·min(d, 1): towards the road, as long as the distance to it but at most 1 pixel."""
     d = road_distance(image, band)
     gy, gx = np.gradient(d.astype(np.float64))
     norm = np.hypot(gx, gy)
-    force = np.where(norm[..., None] > 1e-9, -np.stack([gx, gy], -1) / np.maximum(norm, 1e-9)[..., None], 0.0)
+    unit = np.where(norm[..., None] > 1e-9, -np.stack([gx, gy], -1) / np.maximum(norm, 1e-9)[..., None], 0.0)
+    force = unit * np.minimum(d, 1.0)[..., None]  # move onto the road by the distance, at most 1 px
     return match_cost_image(d, sigma_px, outlier_ratio), force
 
 

@@ -99,16 +99,19 @@ class Snake:
         kappa: float, weight: float, off_field_free: bool = False,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Image stiffness K (n, 3, 3) and generalized force Σ JᵀF/σ² (n, 3) of points in a field.
-        off_field_free: points where the field is zero (on the road) add no stiffness either."""
+        off_field_free: the field is used as it is (not normalized) and points where it is zero (on the
+        road) add no stiffness either."""
         cfg, img = self.cfg, self.model.image
         n = poses.shape[0]
         m = img.m_per_px
         sigma2 = (cfg.sigma_px * m) ** 2
         q = transform_points(poses, points)  # (n, K, 2) world
         V = bilinear(field, world_to_pixel(img, q), outside=0.0)  # (n, K, 2) pixel axes
-        Vh = V / np.sqrt(np.sum(V * V, axis=-1, keepdims=True) + kappa**2)
-        if off_field_free:
-            mask = mask * (np.sum(V * V, axis=-1) > 0.25)
+        if off_field_free:  # the road force already has its length (≤ 1 px)
+            Vh = V
+            mask = mask * (np.sum(V * V, axis=-1) > 1e-12)
+        else:
+            Vh = V / np.sqrt(np.sum(V * V, axis=-1, keepdims=True) + kappa**2)
         F = pixel_dir_to_world(img, Vh) * (step * cfg.snake_step_px * m) * mask[..., None]
         rq = q - poses[:, None, :2]
         perp = np.stack([-rq[..., 1], rq[..., 0]], axis=-1)
