@@ -60,6 +60,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 RESYNC_DEBOUNCE_S = 0.25  # a router restart brings a burst of reconnects and tokens: one resync
+RESYNC_CONFIRM_S = 2.0  # the second resync after a burst of triggers
 RESYNC_TIMEOUT_S = 10.0  # a resync query that gets no final reply by then is retried (see get_all)
 RESYNC_RETRIES = 3
 
@@ -142,9 +143,12 @@ class StageRuntime:
         self._last_trigger = 0.0
         self._own_token = keys.alive(logic.name)
         self.skip_output: Output | None = None
+        self.diag.extra.update(reconnects=0, resyncs=0, recovered=0)  # fixed keys: see _on_diag_query
         self.query_timeout_s = settings.catchup_timeout_s  # RESYNC_TIMEOUT_S once the start-up is done
         self._timed_out = False  # a history query ended by its timeout (retry the resync)
         self._retries = 0
+        self._confirm_at: float | None = None
+        self._gone: set[str] = set()  # liveliness tokens seen going away (zenoh callback thread)
 
     # ---- lifecycle -------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -206,7 +210,15 @@ class StageRuntime:
         self.trigger_resync()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT and str(sample.key_expr) != self._own_token:
+        """A token that comes back (its service restarted, or reconnected after a router restart)
+        triggers a resync; one seen for the first time does not (start-up needs none)."""
+        key = str(sample.key_expr)
+        if key == self._own_token:
+            return
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self._gone.add(key)
+        elif key in self._gone:
+            self._gone.discard(key)
             self.trigger_resync()
 
     def trigger_resync(self) -> None:
@@ -214,13 +226,21 @@ class StageRuntime:
         self._triggers += 1
 
     def _maybe_resync(self) -> None:
-        """Resync once the triggers have settled (debounced); a trigger during it runs it again."""
-        pending = self._triggers
-        if pending == self._triggers_done or not self.connected.is_set():
+        """Resync once the triggers have settled (debounced), and once more `RESYNC_CONFIRM_S` after
+        the last one: right after a reconnect a query may come back empty although the producer is
+        there (eclipse-zenoh/zenoh#2767). A trigger during a resync runs it again."""
+        if not self.connected.is_set():
             return
-        if time.monotonic() - self._last_trigger < RESYNC_DEBOUNCE_S:
+        now, pending = time.monotonic(), self._triggers
+        if pending != self._triggers_done:
+            if now - self._last_trigger < RESYNC_DEBOUNCE_S:
+                return
+            self._triggers_done = pending
+            self._confirm_at = self._last_trigger + RESYNC_CONFIRM_S
+        elif self._confirm_at is not None and now >= self._confirm_at:
+            self._confirm_at = None
+        else:
             return
-        self._triggers_done = pending
         self.diag.extra["resyncs"] = self.diag.extra.get("resyncs", 0) + 1
         t0 = time.monotonic()
         joiner = self.joiner
@@ -447,7 +467,6 @@ class StageRuntime:
         for stream, out in self.outputs.items():
             if out.published_offline:
                 self.diag.extra[f"published_offline_{stream}"] = out.published_offline
-        self.diag.extra.setdefault("reconnects", 0)
         return diag_message(self.diag, self.joiner, self.outputs)
 
     def publish_diag(self) -> None:
@@ -459,5 +478,16 @@ class StageRuntime:
             log.warning("diag publish failed: %s", exc)
 
     def _on_diag_query(self, query: zenoh.Query) -> None:
-        payload, encoding = wire.encode(self.diag_message())
+        """Answer with the counters now. This runs on a zenoh thread while the main loop updates
+        them: copying a dict or deque that grows meanwhile raises RuntimeError (the querier would
+        get no reply at all). So retry, and always answer."""
+        for _ in range(5):
+            try:
+                payload, encoding = wire.encode(self.diag_message())
+                break
+            except RuntimeError:
+                continue
+        else:
+            query.reply_err(f"{self.logic.name}: counters busy, ask again")
+            return
         query.reply(self.keys.diag, payload, encoding=encoding)
