@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 import numpy as np
+from pydantic import Field
 
 from hiermap import types as core
 from schemas.base import WireMessage
@@ -118,7 +119,11 @@ class LoopEvent(WireMessage):
 
 class NodeQueryReply(WireMessage):
     """Reply of the `query/node` queryable: where the vehicle is now. relocalized False means it is in
-    new territory (T^0) and node_id is the node being built."""
+    new territory (T^0) and node_id is the node being built.
+
+    The `verified_*` fields (defaults: none) carry the newest `Verification` of the vehicle, which
+    trails the belief (the verify stage is off the hot path): its seq, the node it verified (-1:
+    nothing verified) and its score; `hiermap query node` fills them from `<p>/<v>/verify`."""
 
     SCHEMA = "hiermap.NodeQueryReply"
     VERSION = 1
@@ -130,6 +135,9 @@ class NodeQueryReply(WireMessage):
     submap_id: NodeId
     prob: Prob
     relocalized: bool
+    verified_seq: Annotated[int, Field(ge=-1)] = -1
+    verified_node_id: NodeId = core.NO_NODE
+    verified_score: Annotated[float, Field(ge=0.0)] = 0.0
 
     @classmethod
     def from_core(cls, b: core.Belief, *, vehicle: str = "ugv1", stamp_s: float = 0.0) -> NodeQueryReply:

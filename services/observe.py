@@ -29,12 +29,29 @@ def query_node(vehicle: str, prefix: str, connect: str, timeout_s: float = 5.0) 
         errors = []
         for reply in session.get(keys.query_node, timeout=timeout_s):
             if reply.ok is not None:
-                return codec.decode(reply.ok.payload.to_bytes(), m.NodeQueryReply)
+                return with_verification(
+                    session, keys, codec.decode(reply.ok.payload.to_bytes(), m.NodeQueryReply), timeout_s
+                )
             errors.append(reply.err.payload.to_string())
     why = errors[0] if errors else f"no bayes service answered on {keys.query_node} within {timeout_s} s"
     raise NotAvailable(
         f"query node: {why} (is `hiermap up` or `hiermap service bayes --vehicle {vehicle}` running?)"
     )
+
+
+def with_verification(session: zenoh.Session, keys: Any, reply: Any, timeout_s: float) -> Any:
+    """`reply` with the `verified_*` fields of the newest Verification (a plain `get` on the verify
+    stage's output); unchanged when no verify stage answers."""
+    for r in session.get(keys.verify, timeout=timeout_s):
+        if r.ok is not None:
+            try:
+                v = codec.decode(r.ok.payload.to_bytes(), m.Verification)
+            except InputError:
+                continue
+            return reply.model_copy(
+                update={"verified_seq": v.seq, "verified_node_id": v.node_id, "verified_score": v.score}
+            )
+    return reply
 
 
 def history(

@@ -245,6 +245,21 @@ def test_mcap_round_trip_every_message(tmp_path: Path) -> None:
     assert raw == [codec.encode(x) for _, _, x in written]
 
 
+def test_node_query_reply_without_verification_fields_decodes_to_defaults() -> None:
+    """A reply from a bayes service that does not know the verify stage's optional fields."""
+    def drop(h: dict[str, Any]) -> None:
+        for k in ("verified_seq", "verified_node_id", "verified_score"):
+            h["f"].pop(k)
+
+    full = EXAMPLES["NodeQueryReply"].model_copy(
+        update={"verified_seq": 4, "verified_node_id": 3, "verified_score": 12.5}
+    )
+    assert codec.decode(codec.encode(full), m.NodeQueryReply) == full
+    back = codec.decode(_mutated("NodeQueryReply", drop), m.NodeQueryReply)
+    assert (back.verified_seq, back.verified_node_id, back.verified_score) == (-1, -1, 0.0)
+    assert back.node_id == EXAMPLES["NodeQueryReply"].node_id
+
+
 def test_errors_are_hiermap_errors() -> None:
     assert issubclass(DecodeError, MessageError) and issubclass(MessageError, InputError)
     assert issubclass(DecodeError, HiermapError)

@@ -82,8 +82,10 @@ def test_rate_max_equals_offline_and_serves_late_joiners(tmp_path, offline_refer
             env=child_env(),
         )
         assert q.returncode == 0, q.stderr
-        b = ref["belief"][-1]
+        b, v = ref["belief"][-1], ref["verify"][-1]
         assert f"node {b.node_id} submap {b.submap_id}" in q.stdout and f"seq {b.seq}" in q.stdout
+        what = f"node {v.node_id}" if v.node_id >= 0 else "nothing to verify"
+        assert f"verified at seq {v.seq}: {what}, score {v.score:.3f}" in q.stdout
         st = subprocess.run(
             [sys.executable, "-m", "services.cli", "status", "--json", "--connect", system.endpoint],
             capture_output=True,

@@ -28,7 +28,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     @app.command("service")
     def service(
         name: str = typer.Argument(
-            ..., help="ingest | segmentation | eigenspace | bayes | lcai | recorder | uav | crossloc"
+            ..., help="ingest | segmentation | eigenspace | bayes | verify | lcai | recorder | uav | crossloc"
         ),
         vehicle: str | None = typer.Option(None, help="Vehicle name (env HIERMAP_VEHICLE, default ugv1)."),
         prefix: str | None = typer.Option(None, help="Key prefix (env HIERMAP_PREFIX, default hiermap)."),
@@ -145,6 +145,9 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         r = run(vehicle=vehicle, prefix=prefix, connect=connect, timeout_s=timeout)
         where = "relocalized (mapped place)" if r.relocalized else "new territory (T^0, building this node)"
         typer.echo(f"{vehicle}: node {r.node_id} submap {r.submap_id} p={r.prob:.3f} seq {r.seq} — {where}")
+        if r.verified_seq >= 0:  # the verify stage's newest check (it trails the belief)
+            what = f"node {r.verified_node_id}" if r.verified_node_id >= 0 else "nothing to verify"
+            typer.echo(f"{vehicle}: verified at seq {r.verified_seq}: {what}, score {r.verified_score:.3f}")
 
     @query.command("history")
     def query_history(
