@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from services.catalog import PIPELINE
-from services.compare import diff_outputs, recorded_messages
+from services.compare import STREAMS, diff_outputs, recorded_messages
 from services.launcher import System, child_env, start_system
 from services.stage import BLOCK
 
@@ -138,6 +138,21 @@ def test_rate_max_equals_offline_and_serves_late_joiners(tmp_path, offline_refer
     dist = recorded_messages(str(out))
     assert diff_outputs(ref, dist) == []
     assert len(dist["belief"]) == len(dist["verify"]) == limit
+    # the recorder's file has the offline runner's channel names and schemas for the same streams
+    from schemas.recording import recording_info
+
+    off = tmp_path / "offline_run.mcap"
+    run = subprocess.run(
+        [sys.executable, "-m", "services.cli", "run", REC, "-o", str(off), "--limit", str(limit)],
+        capture_output=True, text=True, timeout=300, env=child_env(),
+    )
+    assert run.returncode == 0, run.stderr
+
+    def channels(path: Path) -> dict[str, str]:
+        wanted = {f"hiermap/ugv1/{s}" for s in ("frame", *STREAMS)}
+        return {t: c["schema"] for t, c in recording_info(path)["channels"].items() if t in wanted}
+
+    assert channels(out) == channels(off) and channels(off)["hiermap/ugv1/verify"] == "hiermap.Verification/1"
 
 
 def test_finite_rate_equals_offline(tmp_path, offline_reference) -> None:
