@@ -43,6 +43,8 @@ log = logging.getLogger(__name__)
 
 
 class VerifySettings(ServiceSettings):
+    """The common settings with a larger inbox: the verifier may trail the beliefs by many frames."""
+
     queue_size: int = Field(
         300_000, ge=16, description="Bounded inbox (3 samples per frame): the backlog verify may trail by."
     )
