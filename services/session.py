@@ -9,9 +9,10 @@ reachable" failure into a one-line `TransportError` that names the endpoint and 
 Router restarts: a client whose router goes away keeps its session and reconnects on its own (zenoh
 1.10.2, checked here: its subscribers, queryables and liveliness tokens are re-declared), retrying
 every `RECONNECT_RETRY` period (0.2 s doubling to 1 s, instead of zenoh's 1 s doubling to 4 s), so
-every client is back within about a second of the router. Samples published while the router is
-away are dropped, not queued (`put` returns at once even with `CongestionControl.BLOCK`): the
-services recover them from the producers' journals (services/stage.py, resync). Opening a session
+the clients were back 0.5-1.5 s after the new router listened (3.4 s once, under heavy load).
+Samples published while the router is away are dropped, not queued (`put` returns at once even with
+`CongestionControl.BLOCK`): the services recover them from the producers' journals
+(services/stage.py, resync). Opening a session
 still fails at once when no router is there (`connect/timeout_ms` 0; deployments set -1 in their
 JSON5 file to wait for the router instead).
 """
