@@ -64,6 +64,15 @@ def test_eval_lcai_bad_input_is_one_line_error(tmp_path: Path) -> None:
     assert res.stderr.startswith("error:") and "Traceback" not in res.stderr
     res = _cli("eval-lcai", str(bad), "--loops", "sometimes")
     assert res.returncode == 2 and "--loops" in res.stderr
+    res = _cli("eval-lcai", str(bad), "--edge-method", "sobel")
+    assert res.returncode == 2 and "--edge-method" in res.stderr
+    res = _cli("eval-lcai", str(bad), "--structure-gray", "90")
+    assert res.returncode == 2 and "--structure-gray" in res.stderr
+
+
+def test_eval_lcai_road_term_on_without_a_legend_is_one_line_error(tiny_recording: Path) -> None:
+    res = _cli("eval-lcai", str(tiny_recording), "--min-submap-m", "12", "--road-term", "on")
+    assert res.returncode == 2 and "road_gray" in res.stderr and "Traceback" not in res.stderr
 
 
 def test_bench_lcai_help_and_bad_sizes() -> None:
