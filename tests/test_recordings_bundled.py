@@ -63,12 +63,14 @@ def test_bundled_file_matches_its_table_row(row: dict[str, str]) -> None:
     assert info["beams"] == int(row["beams"])
     assert info["has_ground_truth"] == (row["ground truth"] == "yes")
     assert info["has_image"] == (row["image"] == "yes")
-    frames = list(read_frames(path))
-    if info["has_ground_truth"]:
-        xy = np.array([f.gt_pose[:2] for f in frames])
-        length = float(np.hypot(*np.diff(xy, axis=0).T).sum())
-    else:
-        length = float(sum(np.hypot(f.odom_delta[0], f.odom_delta[1]) for f in frames))
+    length = 0.0  # a fleet recording (several vehicles): frames and length summed over the vehicles
+    for vehicle in info["vehicles"] if len(info["vehicles"]) > 1 else [None]:
+        frames = list(read_frames(path, vehicle=vehicle))
+        if info["has_ground_truth"]:
+            xy = np.array([f.gt_pose[:2] for f in frames])
+            length += float(np.hypot(*np.diff(xy, axis=0).T).sum())
+        else:
+            length += float(sum(np.hypot(f.odom_delta[0], f.odom_delta[1]) for f in frames))
     assert length == pytest.approx(float(row["length (m)"]), abs=0.051)
 
 

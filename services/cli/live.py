@@ -101,6 +101,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         timeout: float | None = typer.Option(
             None, help="Deadline of the replay, seconds (default: its paced duration + 600)."
         ),
+        crossloc: str | None = typer.Option(
+            None, help="VEHICLE:PEER[,...]: relocalize VEHICLE in PEER's map (crossloc stage); the peers "
+            "replay first."
+        ),
     ) -> None:
         """Start the router and every service as separate processes, replay, summarise, stop.
 
@@ -109,6 +113,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         nodes, loop closures, relocalized frames) and stops everything (SIGINT, then SIGKILL).
 
         Example: hiermap up --replay recordings/aces.mcap --record out.mcap
+        Two vehicles, UGV 2 relocalized in UGV 1's map:
+        hiermap up --replay recordings/fleet.mcap --vehicles ugv1,ugv2 --crossloc ugv2:ugv1
         """
         from services.up import run_up
 
@@ -124,6 +130,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             limit=limit,
             log_dir=log_dir,
             timeout_s=timeout,
+            crossloc=crossloc,
         )
 
     query = typer.Typer(help="Ask the running services (queryables).", no_args_is_help=True)
