@@ -53,7 +53,16 @@ def restart_router(system: System, deadline_s: float = 30.0) -> None:
     wait_port(system.endpoint, deadline_s, group.check)
 
 
-def test_router_kill_minus_9_and_restart_mid_replay_equals_offline(tmp_path, offline_reference) -> None:
+@pytest.mark.parametrize(
+    "pace",
+    [
+        pytest.param(["--hz", "100", "--window", "16"], id="100hz-window16"),
+        pytest.param(["--rate", "max"], id="rate-max-window256"),
+    ],
+)
+def test_router_kill_minus_9_and_restart_mid_replay_equals_offline(
+    tmp_path, offline_reference, pace: list[str]
+) -> None:
     limit = 240
     out = tmp_path / "dist.mcap"
     ref = offline_reference(REC, limit)
@@ -63,18 +72,7 @@ def test_router_kill_minus_9_and_restart_mid_replay_equals_offline(tmp_path, off
         system.start_service(
             "ingest",
             "ugv1",
-            [
-                "--replay",
-                REC,
-                "--hz",
-                "100",
-                "--window",
-                "16",
-                "--limit",
-                str(limit),
-                "--wait-for",
-                ",".join(PIPELINE),
-            ],
+            ["--replay", REC, *pace, "--limit", str(limit), "--wait-for", ",".join(PIPELINE)],
         )
         obs.wait_for(lambda: obs.belief_seq.get("ugv1", -1) >= 60, 60, "belief 60", system.group.check)
         restart_router(system)
