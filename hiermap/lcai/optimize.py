@@ -28,7 +28,7 @@ from hiermap.lcai.image import (
 from hiermap.lcai.legend import resolve_edge_method
 from hiermap.lcai.poses import relative, transform_points
 from hiermap.lcai.register import loop_relation
-from hiermap.lcai.road import path_samples, road_cost_and_force, road_gray
+from hiermap.lcai.road import attach_road_term
 from hiermap.lcai.snake import Snake
 from hiermap.lcai.validate import coverage, loop_indices, validate_problem
 from hiermap.types import GeoImage, SubmapConfiguration
@@ -131,15 +131,7 @@ def build_model(
         / np.array([cfg.loop_sigma_m**2, cfg.loop_sigma_m**2, cfg.loop_sigma_rad**2]),
     )
     model.loop_cap = float(cfg.loop_weight * cfg.loop_trunc**2)
-    band = cfg.road_gray if cfg.road_gray is not None else road_gray(image)
-    if cfg.road_term == "on" and band is None:
-        raise LcaiError("road_term='on': the image's legend is unknown; pass road_gray=(low, high)")
-    if cfg.road_term != "off" and band is not None and paths is not None and cfg.road_weight > 0:
-        if len(paths) != poses0.shape[0]:
-            raise LcaiError(f"paths: {len(paths)} paths for {poses0.shape[0]} submaps; pass one per submap")
-        model.road_cost, model.road_force = road_cost_and_force(image, band, cfg.sigma_px, cfg.outlier_ratio)
-        model.road_samples, model.road_mask = path_samples(paths, cfg.road_points)
-        model.road_weight = cfg.road_weight
+    attach_road_term(model, cfg, paths)
     if cfg.start_sigma_m > 0:
         model.start_pose = poses0[0].copy()
         model.start_info = 1.0 / np.array(

@@ -22,7 +22,8 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from hiermap.lcai.config import LcaiError
+from hiermap.lcai.config import LcaiConfig, LcaiError
+from hiermap.lcai.energy import EnergyModel
 from hiermap.lcai.image import match_cost_image
 from hiermap.lcai.legend import SIM_ROADMAP_BUILDING_GRAY, SIM_ROADMAP_FREE_GRAYS, structure_gray
 from hiermap.types import GeoImage
@@ -79,3 +80,19 @@ def path_samples(paths: Sequence[np.ndarray], n_points: int) -> tuple[np.ndarray
         out[s] = p[idx]
         mask[s] = 1.0
     return out, mask
+
+
+def attach_road_term(model: EnergyModel, cfg: LcaiConfig, paths: Sequence[np.ndarray] | None) -> None:
+    """Give `model` its on-road term per cfg.road_term ('auto': when the legend is known and paths given)."""
+    band = cfg.road_gray if cfg.road_gray is not None else road_gray(model.image)
+    if cfg.road_term == "on" and band is None:
+        raise LcaiError("road_term='on': the image's legend is unknown; pass road_gray=(low, high)")
+    if cfg.road_term == "off" or band is None or paths is None or cfg.road_weight <= 0:
+        return
+    n = model.samples.shape[0]
+    if len(paths) != n:
+        raise LcaiError(f"paths: {len(paths)} paths for {n} submaps; pass one per submap")
+    cost, force = road_cost_and_force(model.image, band, cfg.sigma_px, cfg.outlier_ratio)
+    model.road_cost, model.road_force = cost, force
+    model.road_samples, model.road_mask = path_samples(paths, cfg.road_points)
+    model.road_weight = cfg.road_weight
