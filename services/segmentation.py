@@ -2,7 +2,9 @@
 
 Inputs `<p>/<v>/frame`; output `<p>/<v>/label`. A frame the segmenter rejects (`FrameRejected`)
 gets no label; downstream sees the label chain jump over that seq and drops it too, exactly as
-`run_batch(..., skip_rejected=True)` does offline.
+`run_batch(..., skip_rejected=True)` does offline. The runtime publishes a skip marker for it on
+`<p>/<v>/skip/segmentation` (services/stage.py), so the ingest counts the frame as done and any
+number of consecutive rejections fits through its credit window.
 """
 
 from __future__ import annotations
