@@ -38,6 +38,12 @@ services:
       HIERMAP_CONNECT: tls/router:7447
     volumes: *certs
 
+  ugv1-verify:
+    environment:
+      ZENOH_CONFIG: /etc/zenoh/tls/ugv1.json5
+      HIERMAP_CONNECT: tls/router:7447
+    volumes: *certs
+
   ugv1-lcai:
     environment:
       ZENOH_CONFIG: /etc/zenoh/tls/ugv1.json5
@@ -69,6 +75,12 @@ services:
     volumes: *certs
 
   ugv2-bayes:
+    environment:
+      ZENOH_CONFIG: /etc/zenoh/tls/ugv2.json5
+      HIERMAP_CONNECT: tls/router:7447
+    volumes: *certs
+
+  ugv2-verify:
     environment:
       ZENOH_CONFIG: /etc/zenoh/tls/ugv2.json5
       HIERMAP_CONNECT: tls/router:7447

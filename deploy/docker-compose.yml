@@ -100,6 +100,16 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv1", "--service", "bayes"]
+  ugv1-verify:
+    <<: *service
+    # geometric verification of the filter's claim (ICP against the named node's scans); off the
+    # frame -> belief path: it trails on a fast replay and catches up
+    command: ["service", "verify", "--vehicle", "ugv1"]
+    environment: *ugv1
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv1", "--service", "verify"]
   ugv1-lcai:
     <<: *service
     command: ["service", "lcai", "--vehicle", "ugv1"]
@@ -131,7 +141,7 @@ services:
       - --replay
       - ${UGV1_RECORDING:-/recordings/fleet.mcap}
       - --wait-for
-      - segmentation,eigenspace,bayes,lcai,recorder
+      - segmentation,eigenspace,bayes,verify,lcai,recorder
     environment: *ugv1
     volumes: *mounts
     healthcheck:
@@ -145,6 +155,7 @@ services:
       ugv1-segmentation: {condition: service_healthy}
       ugv1-eigenspace: {condition: service_healthy}
       ugv1-bayes: {condition: service_healthy}
+      ugv1-verify: {condition: service_healthy}
       ugv1-lcai: {condition: service_healthy}
       ugv1-recorder: {condition: service_healthy}
       uav1: {condition: service_healthy}
@@ -174,6 +185,16 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv2", "--service", "bayes"]
+  ugv2-verify:
+    <<: *service
+    # geometric verification of the filter's claim (ICP against the named node's scans); off the
+    # frame -> belief path: it trails on a fast replay and catches up
+    command: ["service", "verify", "--vehicle", "ugv2"]
+    environment: *ugv2
+    volumes: *mounts
+    healthcheck:
+      <<: *health
+      test: ["CMD", "hiermap", "healthcheck", "--vehicle", "ugv2", "--service", "verify"]
   ugv2-lcai:
     <<: *service
     command: ["service", "lcai", "--vehicle", "ugv2"]
@@ -211,7 +232,7 @@ services:
       - --replay
       - ${UGV2_RECORDING:-/recordings/fleet.mcap}
       - --wait-for
-      - segmentation,eigenspace,bayes,lcai,crossloc,recorder
+      - segmentation,eigenspace,bayes,verify,lcai,crossloc,recorder
     environment: *ugv2
     volumes: *mounts
     healthcheck:
@@ -222,6 +243,7 @@ services:
       ugv2-segmentation: {condition: service_healthy}
       ugv2-eigenspace: {condition: service_healthy}
       ugv2-bayes: {condition: service_healthy}
+      ugv2-verify: {condition: service_healthy}
       ugv2-lcai: {condition: service_healthy}
       ugv2-recorder: {condition: service_healthy}
       ugv2-crossloc: {condition: service_healthy}

@@ -57,7 +57,7 @@ def test_deployed_fleet_scenario_relocalizes_ugv2_and_merges_in_the_image_frame(
     for vehicle, n in FRAMES.items():
         info = recording_info(tmp_path / "volumes" / "journals" / f"{vehicle}.mcap")
         channels = info["channels"]
-        for stream in ("frame", "label", "eigen/frame", "belief"):
+        for stream in ("frame", "label", "eigen/frame", "belief", "verify"):
             assert channels[f"hiermap/{vehicle}/{stream}"]["count"] == n, (vehicle, stream)
         assert channels["hiermap/uav/uav1/image"]["count"] == 1  # the UAV's image crossed the ACL router
         assert int(seen[vehicle]) == n - 1  # the recording's seqs start at 0
@@ -97,7 +97,7 @@ def test_deployed_fleet_scenario_relocalizes_ugv2_and_merges_in_the_image_frame(
         assert rms < 5.0, (vehicle, rms)
     # every process was stopped: nothing of this run is left listening or running
     logs = sorted(p.name for p in (tmp_path / "logs").iterdir())
-    assert len(logs) == 16 and "router.log" in logs
+    assert len(logs) == 18 and "router.log" in logs
     assert not re.search(r"exit None", out.stdout)
     leftovers = []
     for proc in Path("/proc").iterdir():
