@@ -20,51 +20,94 @@ import numpy as np
 FAR_M = 1e6  # coordinate of padding target points (never within any gate)
 
 
-def pad_targets(targets: list[np.ndarray]) -> np.ndarray:
-    """(B, k_max, 2) float64: the targets (k_i, 2) metres stacked, short ones padded with far points."""
+def pad_targets(targets: list[np.ndarray], fill: float = FAR_M) -> np.ndarray:
+    """(B, k_max, 2) float64: the targets (k_i, 2) metres stacked, short ones padded with `fill`
+    (far points; use 0 to pad normals)."""
     k = max([1] + [len(t) for t in targets])
-    out = np.full((len(targets), k, 2), FAR_M)
+    out = np.full((len(targets), k, 2), fill)
     for i, t in enumerate(targets):
         out[i, : len(t)] = t
     return out
 
 
 def icp_batch(src: np.ndarray, tgt: np.ndarray, pose0: np.ndarray, n_iter: int, max_corr_m: float,
-              inlier_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              inlier_m: float, tgt_normals: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Align src (m, 2) to each of tgt (B, k, 2) (padded with `pad_targets`), metres.
 
-    pose0: (B, 3) initial x_m, y_m, theta_rad of the source frame in each target frame. Returns
-    pose (B, 3) after `n_iter` iterations, inlier ratio (B,) and inlier RMS (B,) metres (inf when a
-    problem has no inlier). A problem with fewer than 3 pairs inside the gate keeps its pose."""
+    pose0: (B, 3) initial x_m, y_m, theta_rad of the source frame in each target frame.
+    tgt_normals: (B, k, 2) unit normals of the target points (zero rows: no normal) switch the update
+    to point-to-plane (Chen & Medioni 1992: minimise Σ (n·(R p + t − q))², linearised in the angle,
+    solved per problem as a damped 3×3 system); it converges in a few iterations and does not suffer
+    from the two scans sampling a wall at different points. None: point-to-point (closed form).
+    Returns pose (B, 3) after `n_iter` iterations, inlier ratio (B,) (source points within inlier_m of
+    a target point) and inlier RMS (B,) metres (point-to-plane distance when normals are given and
+    valid; inf when a problem has no inlier). A problem with < 3 pairs inside the gate keeps its pose."""
     m = src.shape[0]
     near = _Nearest(tgt, m)
+    nz = None
+    if tgt_normals is not None:
+        nz = (tgt_normals[:, :, 0] + 1j * tgt_normals[:, :, 1]).reshape(-1)
     zs = src[:, 0] + 1j * src[:, 1]
     rot = np.exp(1j * np.asarray(pose0[:, 2], np.float64))
     trans = pose0[:, 0] + 1j * pose0[:, 1]
     gate2 = max_corr_m * max_corr_m
     for _ in range(n_iter):
         moved = rot[:, None] * zs[None, :] + trans[:, None]
-        dst, d2 = near(moved)
+        dst, d2, flat = near(moved)
         w = (d2 <= gate2).astype(np.float64)
-        n = w.sum(axis=1)
-        ok = n >= 3
-        if not ok.any():
-            break
-        nw = np.maximum(n, 1.0)
-        cs = (w * moved).sum(axis=1) / nw
-        cd = (w * dst).sum(axis=1) / nw
-        h = (w * np.conj(moved - cs[:, None]) * (dst - cd[:, None])).sum(axis=1)
-        mag = np.abs(h)
-        r = np.where(ok & (mag > 0), h / np.where(mag > 0, mag, 1.0), 1.0)
-        t = np.where(ok, cd - r * cs, 0.0)
+        if nz is not None:
+            nrm = nz[flat]
+            w *= np.abs(nrm) > 0.5
+            r, t = _plane_step(moved, dst, nrm, w)
+        else:
+            r, t = _point_step(moved, dst, w)
         rot, trans = r * rot, r * trans + t
-    _, d2 = near(rot[:, None] * zs[None, :] + trans[:, None])
+    moved = rot[:, None] * zs[None, :] + trans[:, None]
+    dst, d2, flat = near(moved)
     inl = d2 <= inlier_m * inlier_m
+    if nz is not None:
+        nrm = nz[flat]
+        plane = (np.conj(nrm) * (dst - moved)).real ** 2
+        d2 = np.where(np.abs(nrm) > 0.5, plane, d2)
     cnt = inl.sum(axis=1)
     ratio = cnt / max(m, 1)
     rms = np.where(cnt > 0, np.sqrt(np.where(inl, d2, 0.0).sum(axis=1) / np.maximum(cnt, 1)), np.inf)
     pose = np.column_stack([trans.real, trans.imag, np.angle(rot)])
     return pose, ratio, rms
+
+
+def _point_step(moved: np.ndarray, dst: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form rigid update (r (B,) unit complex, t (B,) complex) of weighted pairs (B, m)."""
+    n = w.sum(axis=1)
+    ok = n >= 3
+    nw = np.maximum(n, 1.0)
+    cs = (w * moved).sum(axis=1) / nw
+    cd = (w * dst).sum(axis=1) / nw
+    h = (w * np.conj(moved - cs[:, None]) * (dst - cd[:, None])).sum(axis=1)
+    mag = np.abs(h)
+    r = np.where(ok & (mag > 0), h / np.where(mag > 0, mag, 1.0), 1.0)
+    return r, np.where(ok, cd - r * cs, 0.0)
+
+
+def _plane_step(moved: np.ndarray, dst: np.ndarray, nrm: np.ndarray, w: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Linearised point-to-plane update about the weighted centroid c of the moved points:
+    p' = c + e^{iθ}(p − c) + t, rows [n_x, n_y, n·perp(p − c)] · [t_x, t_y, θ] = n·(q − p)."""
+    n = w.sum(axis=1)
+    ok = n >= 3
+    cs = (w * moved).sum(axis=1) / np.maximum(n, 1.0)
+    a = moved - cs[:, None]
+    J = np.stack([nrm.real, nrm.imag, (np.conj(nrm) * (1j * a)).real], axis=2)  # (B, m, 3)
+    res = (np.conj(nrm) * (dst - moved)).real  # (B, m)
+    Jw = J * w[:, :, None]
+    H = np.einsum("bmi,bmj->bij", Jw, J)
+    g = np.einsum("bmi,bm->bi", Jw, res)
+    H += (1e-6 * np.trace(H, axis1=1, axis2=2)[:, None, None] + 1e-9) * np.eye(3)
+    x = np.linalg.solve(H, g[:, :, None])[:, :, 0]
+    x = np.where(ok[:, None], x, 0.0)
+    r = np.exp(1j * x[:, 2])
+    return r, cs * (1.0 - r) + x[:, 0] + 1j * x[:, 1]
 
 
 class _Nearest:
@@ -85,11 +128,13 @@ class _Nearest:
         self.buf = np.empty((B, m, k), np.float32)
         self.base = (np.arange(B) * k)[:, None]
 
-    def __call__(self, moved: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """moved: (B, m) complex. Returns the nearest target points (B, m) complex and d² (B, m) m²."""
+    def __call__(self, moved: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """moved: (B, m) complex. Returns the nearest target points (B, m) complex, d² (B, m) m² and
+        their flat indices (B, m) into the (B*k,) stacked targets."""
         self.lhs[:, :, 0] = -2.0 * moved.real
         self.lhs[:, :, 1] = -2.0 * moved.imag
         np.matmul(self.lhs, self.rhs, out=self.buf)
-        dst = self.zt[self.base + np.argmin(self.buf, axis=2)]
+        flat = self.base + np.argmin(self.buf, axis=2)
+        dst = self.zt[flat]
         diff = moved - dst
-        return dst, diff.real ** 2 + diff.imag ** 2
+        return dst, diff.real ** 2 + diff.imag ** 2, flat

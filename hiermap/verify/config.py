@@ -26,6 +26,8 @@ class VerifyConfig(BaseModel):
     max_point_range_m: float = Field(40.0, gt=0, description="beams farther than this are not used as points")
     max_stored_points: int = Field(180, ge=3, description="points kept per stored scan (even beam stride)")
     max_source_points: int = Field(60, ge=3, description="points of the current scan ICP aligns")
+    icp: str = Field("plane", pattern="^(plane|point)$",
+                     description="ICP error: point-to-plane (target normals) or point-to-point")
     init_rotations_rad: tuple[float, ...] = Field((0.0, -0.5, 0.5), min_length=1,
                                                   description="initial rotations of the coarse ICP runs")
     coarse_iter: int = Field(4, ge=1, description="ICP iterations from each initial rotation")
@@ -33,8 +35,8 @@ class VerifyConfig(BaseModel):
     max_corr_m: float = Field(1.0, gt=0, description="ICP correspondence gate")
     inlier_m: float = Field(0.2, gt=0, description="inlier distance after convergence")
     rms_floor_m: float = Field(0.02, gt=0, description="floor of the inlier RMS in the score")
-    constraint_power: float = Field(0.0, ge=0, description="score × (λmin/λmax of the inliers' normal "
+    constraint_power: float = Field(0.5, ge=0, description="score × (λmin/λmax of the inliers' normal "
                                     "scatter)^power: down-weights slides along corridors; 0: off")
-    confidence: str = Field("score", pattern="^(score|score_x_prob|score_x_conf)$",
+    confidence: str = Field("score_x_prob", pattern="^(score|score_x_prob|score_x_conf)$",
                             description="verified confidence: ICP score, or times the filter's posterior "
                             "of the named node (prob) or its confidence")

@@ -32,23 +32,30 @@ class Registration:
     constraint: float = 1.0  # translation_constraint of the inliers (1 when not computed)
 
 
-def register_best(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConfig) -> Registration | None:
-    """Best registration of src (m, 2) metres over targets [(k_i, 2)]; None when no target has >= 3
-    points or src has < 3 points (nothing to verify)."""
+def register_best(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConfig,
+                  target_normals: Sequence[np.ndarray] | None = None) -> Registration | None:
+    """Best registration of src (m, 2) metres over targets [(k_i, 2)] (with their unit normals
+    [(k_i, 2)], zero rows = none, for point-to-plane ICP when cfg.icp == "plane"); None when no target
+    has >= 3 points or src has < 3 points (nothing to verify)."""
     usable = [i for i, t in enumerate(targets) if len(t) >= 3]
     if len(src) < 3 or not usable:
         return None
     rots = np.asarray(cfg.init_rotations_rad, np.float64)
     tgt = pad_targets([targets[i] for i in usable])
     tgt_rep = np.repeat(tgt, len(rots), axis=0)  # (n_targets * n_rot, k, 2)
+    nrm_rep = None
+    if cfg.icp == "plane":
+        nrm = [target_normals[i] if target_normals is not None else normals(targets[i])[0] for i in usable]
+        nrm_rep = np.repeat(pad_targets(nrm, 0.0), len(rots), axis=0)
     pose0 = np.zeros((len(tgt_rep), 3))
     pose0[:, 2] = np.tile(rots, len(usable))
-    pose, ratio, rms = icp_batch(src, tgt_rep, pose0, cfg.coarse_iter, cfg.max_corr_m, cfg.inlier_m)
+    pose, ratio, rms = icp_batch(src, tgt_rep, pose0, cfg.coarse_iter, cfg.max_corr_m, cfg.inlier_m,
+                                 nrm_rep)
     order = np.lexsort((rms, -ratio))  # best ratio, then lowest RMS, then lowest index (stable)
     b = int(order[0])
     if cfg.refine_iter > 0:
         p1, r1, s1 = icp_batch(src, tgt_rep[b: b + 1], pose[b: b + 1], cfg.refine_iter, cfg.max_corr_m,
-                               cfg.inlier_m)
+                               cfg.inlier_m, None if nrm_rep is None else nrm_rep[b: b + 1])
         pose_b, ratio_b, rms_b = p1[0], float(r1[0]), float(s1[0])
     else:
         pose_b, ratio_b, rms_b = pose[b], float(ratio[b]), float(rms[b])
@@ -63,7 +70,8 @@ def register_best(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyCon
 
 def normals(pts: np.ndarray, max_gap_m: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals (k, 2) of an ordered scan's points (k, 2) from the chord between each point's two
-    neighbours, and a (k,) bool validity (chord shorter than max_gap_m: no depth jump)."""
+    neighbours (zero rows where invalid), and a (k,) bool validity (chord shorter than max_gap_m: no
+    depth jump)."""
     k = len(pts)
     if k < 3:
         return np.zeros((k, 2)), np.zeros(k, bool)
@@ -73,7 +81,7 @@ def normals(pts: np.ndarray, max_gap_m: float = 1.5) -> tuple[np.ndarray, np.nda
     length = np.hypot(t[:, 0], t[:, 1])
     ok = (length > 1e-9) & (length < max_gap_m)
     n = np.column_stack([-t[:, 1], t[:, 0]]) / np.where(ok, length, 1.0)[:, None]
-    return n, ok
+    return np.where(ok[:, None], n, 0.0), ok
 
 
 def translation_constraint(src: np.ndarray, target: np.ndarray, pose: np.ndarray, inlier_m: float) -> float:
@@ -91,4 +99,4 @@ def translation_constraint(src: np.ndarray, target: np.ndarray, pose: np.ndarray
         return 0.0
     nn = n[j[use]]
     ev = np.linalg.eigvalsh(nn.T @ nn)
-    return float(ev[0] / ev[1]) if ev[1] > 0 else 0.0
+    return float(min(max(ev[0] / ev[1], 0.0), 1.0)) if ev[1] > 0 else 0.0  # eigvalsh may give -1e-17

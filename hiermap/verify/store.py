@@ -4,8 +4,9 @@ Every frame the pipeline labels is stored once: its valid beams as body-frame po
 most `max_stored_points` by an even beam stride, beams beyond `max_point_range_m` dropped), a small
 appearance descriptor (`descriptor_size` quantiles of the sorted, clipped ranges: the heading-
 invariant sorted-range vector of thesis §3.4 preprocessing, resampled), its node and its odometric
-travelled distance. Memory is about 8·max_stored_points + 4·descriptor_size bytes per frame
-(≈1.6 kB at the defaults, 160 MB for 100k frames).
+travelled distance, and the unit normals of its points (for point-to-plane ICP). Memory is about
+16·max_stored_points + 4·descriptor_size bytes per frame (≈3 kB at the defaults, 300 MB for 100k
+frames).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 from hiermap.peers.base import scan_points
 from hiermap.types import Frame
 from hiermap.verify.config import VerifyConfig
+from hiermap.verify.register import normals
 
 
 def descriptor(frame: Frame, size: int, clip_m: float) -> np.ndarray:
@@ -46,6 +48,7 @@ class ScanStore:
         self.travelled_m: list[float] = []
         self._desc = np.zeros((64, cfg.descriptor_size), np.float32)
         self._pts: list[np.ndarray] = []
+        self._nrm: list[np.ndarray] = []
         self._node_frames: dict[int, list[int]] = {}
 
     def __len__(self) -> int:
@@ -58,6 +61,7 @@ class ScanStore:
             self._desc = np.concatenate([self._desc, np.zeros_like(self._desc)])
         self._desc[i] = desc
         self._pts.append(np.asarray(pts, np.float32))
+        self._nrm.append(normals(np.asarray(pts, np.float64))[0].astype(np.float32))
         self.seqs.append(int(seq))
         self.travelled_m.append(float(travelled_m))
         self._node_frames.setdefault(int(node_id), []).append(i)
@@ -72,6 +76,10 @@ class ScanStore:
         idx = np.asarray(members, np.int64)
         d = ((self._desc[idx] - desc) ** 2).sum(axis=1)
         return [int(i) for i in idx[np.argsort(d, kind="stable")[:k]]]
+
+    def normals_of(self, i: int) -> np.ndarray:
+        """(m, 2) float64 unit normals of stored frame i's points (zero rows: no normal)."""
+        return self._nrm[i].astype(np.float64)
 
     def points_of(self, i: int) -> np.ndarray:
         """(m, 2) float64 body-frame points of stored frame i, metres."""

@@ -83,7 +83,8 @@ class Verifier:
             for i in self.store.nearest_of_node(node, desc, max_travel_m, cfg.frames_per_node):
                 idx.append(i)
                 owner.append((node, prob))
-        reg = register_best(src, [self.store.points_of(i) for i in idx], cfg) if idx else None
+        reg = register_best(src, [self.store.points_of(i) for i in idx], cfg,
+                            [self.store.normals_of(i) for i in idx]) if idx else None
         if reg is None:  # the named node has no usable stored frame outside the exclusion window
             return Verification(seq=int(belief.seq), node_id=int(belief.node_id),
                                 submap_id=int(belief.submap_id))

@@ -104,7 +104,50 @@ def _fmt(x: Any, nd: int = 3) -> str:
     return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
 
 
-def register(app: typer.Typer, bench: typer.Typer) -> None:  # noqa: ARG001 - no bench commands here
+BENCH_VERIFY_HELP = (
+    "Cost per frame of the geometric verification stage (hiermap.verify) on recordings.\n\n"
+    "Runs segmentation, eigenspace and filter once, then times Verifier.step alone on every frame "
+    "(wall clock and CPU time; on a shared machine CPU time is the stable figure). Prints median and "
+    "p99 ms/frame per recording.\n\n"
+    "Example:  OPENBLAS_NUM_THREADS=1 hiermap bench verify recordings/intel.mcap recordings/jungle.mcap"
+)
+
+
+def register(app: typer.Typer, bench: typer.Typer) -> None:
+    @bench.command("verify", help=BENCH_VERIFY_HELP)
+    def bench_verify(
+        recordings: list[Path] = typer.Argument(..., help="MCAP recordings with frames."),
+        sets: list[str] = typer.Option([], "--set", help="PipelineConfig override, dotted key=value."),
+        limit: int | None = typer.Option(None, "--limit", min=1, help="Only the first N frames."),
+    ) -> None:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn
+        from rich.table import Table
+
+        from hiermap.verify.bench import verify_costs
+        from schemas.recording import read_frames
+        from services.offline import load_config
+
+        cfg = load_config(None, sets)
+        console = Console()
+        table = Table(title="hiermap bench verify: Verifier.step per frame (ms)")
+        for c in ("recording", "frames", "verified", "beams", "cpu median", "cpu p99", "cpu mean",
+                  "wall median", "wall p99"):
+            table.add_column(c, justify="left" if c == "recording" else "right")
+        for rec in recordings:
+            frames = list(read_frames(rec))[:limit]
+            if not frames:
+                raise InputError(f"{rec}: no frames to benchmark")
+            with Progress(TextColumn(rec.name), BarColumn(), TaskProgressColumn(), console=console,
+                          transient=True) as bar:
+                task = bar.add_task("verify", total=1)
+                cost = verify_costs(frames, cfg, progress=lambda i, n, b=bar, t=task: b.update(
+                    t, completed=i, total=n))
+            table.add_row(rec.name, str(cost.n_frames), str(cost.n_verified), str(frames[0].n_beams),
+                          f"{cost.cpu_median_ms:.2f}", f"{cost.cpu_p99_ms:.2f}", f"{cost.cpu_mean_ms:.2f}",
+                          f"{cost.wall_median_ms:.2f}", f"{cost.wall_p99_ms:.2f}")
+        console.print(table)
+
     @app.command("run", help=RUN_HELP)
     def run_cmd(
         recording: Path = typer.Argument(..., help="Input MCAP recording with frames."),

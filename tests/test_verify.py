@@ -1,0 +1,299 @@
+"""Geometric verification (hiermap.verify): registration invariants on seeded synthetic scans, bad
+input, determinism, the pipeline hook, and a small real-data check on the first Intel frames."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from hiermap.benchmarks.synthetic import loop_frames
+from hiermap.pipeline import HierMapper, PipelineConfig, run_batch
+from hiermap.segmentation import FrameRejected
+from hiermap.types import NO_NODE, Belief, Frame, Label, NodeProb
+from hiermap.verify import Verifier, VerifyConfig
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# ---- a tiny seeded 2D world of wall segments and a 180° ray caster --------------------------------
+def _world(seed: int) -> np.ndarray:
+    """(n, 4) segments x0, y0, x1, y1: a 24 x 14 m room and 10 random boxes (seeded)."""
+    rng = np.random.default_rng(seed)
+    w, h = 24.0, 14.0
+    segs = [(0, 0, w, 0), (w, 0, w, h), (w, h, 0, h), (0, h, 0, 0)]
+    for _ in range(10):
+        cx, cy = rng.uniform(2, w - 2), rng.uniform(2, h - 2)
+        sx, sy = rng.uniform(0.3, 1.5, 2)
+        segs += [(cx - sx, cy - sy, cx + sx, cy - sy), (cx + sx, cy - sy, cx + sx, cy + sy),
+                 (cx + sx, cy + sy, cx - sx, cy + sy), (cx - sx, cy + sy, cx - sx, cy - sy)]
+    return np.asarray(segs, np.float64)
+
+
+def _cast(segs: np.ndarray, pose: np.ndarray, n_beams: int = 181) -> np.ndarray:
+    """(n_beams,) float32 ranges over [-90°, 90°] from pose (x, y, theta); inf where nothing is hit."""
+    ang = pose[2] + np.linspace(-np.pi / 2, np.pi / 2, n_beams)
+    d = np.stack([np.cos(ang), np.sin(ang)], axis=1)  # (b, 2)
+    p, q = segs[:, :2], segs[:, 2:] - segs[:, :2]  # (s, 2)
+    denom = d[:, None, 0] * q[None, :, 1] - d[:, None, 1] * q[None, :, 0]  # (b, s)
+    w = p[None, :, :] - pose[None, None, :2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (w[..., 0] * q[None, :, 1] - w[..., 1] * q[None, :, 0]) / denom
+        u = (w[..., 0] * d[:, None, 1] - w[..., 1] * d[:, None, 0]) / denom
+    hit = (np.abs(denom) > 1e-12) & (t > 0) & (u >= 0) & (u <= 1)
+    return np.where(hit, t, np.inf).min(axis=1).astype(np.float32)
+
+
+def _frame(seq: int, segs: np.ndarray, pose: np.ndarray) -> Frame:
+    return Frame(seq=seq, stamp_s=float(seq), ranges_m=_cast(segs, np.asarray(pose, float)),
+                 angle_min_rad=-np.pi / 2, angle_increment_rad=np.pi / 180, max_range_m=50.0,
+                 odom_delta=np.zeros(3))
+
+
+def _label(seq: int, node: int, travelled_m: float) -> Label:
+    return Label(seq=seq, submap_id=node // 4, node_id=node, submap_shift=False, node_shift=False,
+                 shift_reason="", delta_app=0.0, delta_heading_rad=0.0, travelled_m=travelled_m,
+                 odom_pose=np.zeros(3))
+
+
+def _belief(seq: int, node: int = NO_NODE, topk: tuple[int, ...] = (), prob: float = 0.9) -> Belief:
+    return Belief(seq=seq, node_id=node, submap_id=max(node, 0) // 4, prob=prob, p_unmapped=0.05,
+                  relocalized=node >= 0, topk=tuple(NodeProb(n, prob / (i + 1)) for i, n in enumerate(topk)),
+                  confidence=0.5)
+
+
+def _stored(v: Verifier, items: list[tuple[Frame, int, float]]) -> None:
+    """Store frames (frame, node, travelled_m) with unrelocalized beliefs."""
+    for f, node, s in items:
+        out = v.step(f, _label(f.seq, node, s), _belief(f.seq))
+        assert out.node_id == NO_NODE and out.score == 0.0 and out.confidence == 0.0
+
+
+POSE_A = np.array([6.0, 7.0, 0.3])
+
+
+def _rel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pose of b in a's frame (x, y, theta)."""
+    c, s = np.cos(a[2]), np.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, (b[2] - a[2] + np.pi) % (2 * np.pi) - np.pi])
+
+
+@pytest.mark.parametrize("offset", [(0.3, -0.2, 0.25), (-0.5, 0.4, -0.45), (0.0, 0.0, 0.0)])
+def test_scan_against_itself_shifted_and_rotated_scores_high_and_recovers_the_pose(offset) -> None:
+    segs = _world(1)
+    pose_b = POSE_A + np.array(offset)
+    v = Verifier(VerifyConfig())
+    _stored(v, [(_frame(0, segs, POSE_A), 0, 0.0)])
+    out = v.step(_frame(1, segs, pose_b), _label(1, 7, 50.0), _belief(1, node=0))
+    assert out.node_id == 0 and out.matched_seq == 0 and out.submap_id == 0
+    assert out.inlier_ratio > 0.7 and out.rms_m < 0.05  # a 0.45 rad turn leaves ~20 % of the beams unseen
+    assert out.score > 10.0 and out.confidence == pytest.approx(0.9 * out.score)  # score x filter prob
+    want = _rel(POSE_A, pose_b)  # pose of the current sensor in the stored frame
+    np.testing.assert_allclose(out.T_matched_scan[:2], want[:2], atol=0.02)
+    assert abs(out.T_matched_scan[2] - want[2]) < 0.01
+
+
+def test_point_to_plane_converges_where_point_to_point_stops_short() -> None:
+    """Thinned scans sample a wall at different points: point-to-point creeps, point-to-plane lands."""
+    segs = _world(4)
+    pose_b = POSE_A + np.array([0.4, 0.3, -0.2])
+    want = _rel(POSE_A, pose_b)
+    err = {}
+    for icp in ("point", "plane"):
+        v = Verifier(VerifyConfig(icp=icp))
+        _stored(v, [(_frame(0, segs, POSE_A), 0, 0.0)])
+        out = v.step(_frame(1, segs, pose_b), _label(1, 7, 50.0), _belief(1, node=0))
+        err[icp] = float(np.hypot(*(out.T_matched_scan[:2] - want[:2])))
+        assert out.node_id == 0 and out.inlier_ratio > 0.8
+    assert err["plane"] < 0.02 < err["point"]
+
+
+def test_a_featureless_corridor_is_down_weighted() -> None:
+    """Two parallel walls pin nothing along the corridor: the constraint factor takes the score down."""
+    corridor = np.array([[0.0, 0.0, 60.0, 0.0], [0.0, 3.0, 60.0, 3.0]])
+    pose = np.array([20.0, 1.5, 0.0])
+    scores = {}
+    for power in (0.0, 0.5):
+        v = Verifier(VerifyConfig(constraint_power=power))
+        _stored(v, [(_frame(0, corridor, pose), 0, 0.0)])
+        out = v.step(_frame(1, corridor, pose + np.array([4.0, 0.1, 0.05])), _label(1, 7, 50.0),
+                     _belief(1, node=0))
+        assert np.isfinite(out.score) and out.score >= 0.0 and isinstance(out.score, float)
+        scores[power] = out.score
+    assert scores[0.5] < 0.3 * scores[0.0]
+
+
+def test_a_different_place_scores_low() -> None:
+    v = Verifier(VerifyConfig())
+    _stored(v, [(_frame(0, _world(1), POSE_A), 0, 0.0)])
+    same = Verifier(VerifyConfig())
+    _stored(same, [(_frame(0, _world(2), POSE_A), 0, 0.0)])
+    query = _frame(1, _world(2), POSE_A + np.array([0.2, 0.1, 0.1]))
+    other = v.step(query, _label(1, 7, 50.0), _belief(1, node=0))
+    right = same.step(query, _label(1, 7, 50.0), _belief(1, node=0))
+    assert other.node_id == 0  # the claim is checked, not dropped: it just scores low
+    assert other.score < 0.35 * right.score
+    assert other.inlier_ratio < 0.6 < right.inlier_ratio
+
+
+def test_unrelocalized_belief_verifies_nothing() -> None:
+    v = Verifier(VerifyConfig())
+    _stored(v, [(_frame(0, _world(1), POSE_A), 0, 0.0)])
+    out = v.step(_frame(1, _world(1), POSE_A), _label(1, 7, 50.0), _belief(1))
+    assert (out.node_id, out.matched_seq, out.score, out.confidence) == (NO_NODE, -1, 0.0, 0.0)
+    assert len(v.store) == 2  # still stored for later frames
+
+
+def test_stored_frames_inside_the_exclusion_window_are_not_used() -> None:
+    v = Verifier(VerifyConfig(exclusion_m=10.0))
+    _stored(v, [(_frame(0, _world(1), POSE_A), 0, 0.0)])
+    out = v.step(_frame(1, _world(1), POSE_A), _label(1, 7, 9.0), _belief(1, node=0))
+    assert out.node_id == 0 and out.matched_seq == -1 and out.score == 0.0
+    out = v.step(_frame(2, _world(1), POSE_A), _label(2, 7, 10.5), _belief(2, node=0))
+    assert out.matched_seq == 0 and out.score > 10.0
+
+
+def test_topk_reranks_to_the_node_that_registers() -> None:
+    stored = [(_frame(0, _world(1), POSE_A), 0, 0.0), (_frame(1, _world(3), POSE_A), 1, 5.0)]
+    query = _frame(2, _world(1), POSE_A + np.array([0.2, -0.1, 0.1]))
+    belief = _belief(2, node=1, topk=(1, 0))  # the filter's MAP node (1) is the wrong place
+    by_map = Verifier(VerifyConfig(candidates="map"))
+    _stored(by_map, stored)
+    by_topk = Verifier(VerifyConfig(candidates="topk"))
+    _stored(by_topk, stored)
+    a = by_map.step(query, _label(2, 7, 50.0), belief)
+    b = by_topk.step(query, _label(2, 7, 50.0), belief)
+    assert a.node_id == 1 and a.matched_seq == 1
+    assert b.node_id == 0 and b.matched_seq == 0 and b.submap_id == 0 and b.score > 2 * a.score
+
+
+def test_confidence_combines_with_the_filter_posterior() -> None:
+    outs = {}
+    for mode in ("score", "score_x_prob", "score_x_conf"):
+        v = Verifier(VerifyConfig(confidence=mode))  # type: ignore[arg-type]
+        _stored(v, [(_frame(0, _world(1), POSE_A), 0, 0.0)])
+        outs[mode] = v.step(_frame(1, _world(1), POSE_A), _label(1, 7, 50.0), _belief(1, node=0, prob=0.4))
+    s = outs["score"].score
+    assert outs["score"].confidence == s
+    assert outs["score_x_prob"].score == s and outs["score_x_prob"].confidence == pytest.approx(0.4 * s)
+    assert outs["score_x_conf"].confidence == pytest.approx(0.5 * s)
+
+
+def test_bad_seqs_are_rejected_without_changing_state() -> None:
+    segs = _world(1)
+    good = [(_frame(i, segs, POSE_A + np.array([0.1 * i, 0.0, 0.02 * i])), i // 3, 2.0 * i) for i in range(8)]
+    ref, v = Verifier(VerifyConfig()), Verifier(VerifyConfig())
+    ref_out = [ref.step(f, _label(f.seq, n, s), _belief(f.seq, node=0 if s > 10 else NO_NODE))
+               for f, n, s in good]
+    outs = []
+    for k, (f, n, s) in enumerate(good):
+        outs.append(v.step(f, _label(f.seq, n, s), _belief(f.seq, node=0 if s > 10 else NO_NODE)))
+        if k == 4:
+            before = len(v.store)
+            with pytest.raises(FrameRejected, match="duplicate"):
+                v.step(f, _label(f.seq, n, s), _belief(f.seq))
+            with pytest.raises(FrameRejected, match="out of order"):
+                v.step(good[1][0], _label(1, 0, 2.0), _belief(1))
+            nxt = good[5][0]
+            with pytest.raises(FrameRejected, match="label seq"):
+                v.step(nxt, _label(nxt.seq + 1, 1, 10.0), _belief(nxt.seq))
+            with pytest.raises(FrameRejected, match="belief seq"):
+                v.step(nxt, _label(nxt.seq, 1, 10.0), _belief(nxt.seq - 1))
+            with pytest.raises(FrameRejected, match="node_id"):
+                v.step(nxt, _label(nxt.seq, -1, 10.0), _belief(nxt.seq))
+            assert len(v.store) == before
+    for a, b in zip(ref_out, outs, strict=True):  # the rejected calls left no trace
+        assert a.seq == b.seq and a.node_id == b.node_id and a.score == b.score
+        np.testing.assert_array_equal(a.T_matched_scan, b.T_matched_scan)
+
+
+def test_deterministic() -> None:
+    frames = loop_frames(n_laps=2, n_beams=91, seed=5, length_m=40, width_m=24)
+    a = [o.verification for o in run_batch(frames, PipelineConfig())]
+    b = [o.verification for o in run_batch(frames, PipelineConfig())]
+    assert sum(x.matched_seq >= 0 for x in a) > 10
+    for x, y in zip(a, b, strict=True):
+        assert (x.seq, x.node_id, x.matched_seq, x.score, x.confidence) == \
+            (y.seq, y.node_id, y.matched_seq, y.score, y.confidence)
+        np.testing.assert_array_equal(x.T_matched_scan, y.T_matched_scan)
+
+
+def test_pipeline_runs_verify_after_the_filter_and_can_switch_it_off() -> None:
+    frames = loop_frames(n_laps=2, n_beams=91, seed=3, length_m=40, width_m=24)
+    mapper = HierMapper(PipelineConfig())
+    manual = Verifier(VerifyConfig())
+    for f in frames:
+        o = mapper.step(f)
+        want = manual.step(f, o.label, o.belief)
+        assert o.verification is not None
+        assert (o.verification.node_id, o.verification.matched_seq, o.verification.score) == \
+            (want.node_id, want.matched_seq, want.score)
+        assert o.verification.node_id == (o.belief.node_id if o.belief.relocalized else NO_NODE) or \
+            o.verification.node_id in {p.node_id for p in o.belief.topk}
+    off = run_batch(frames[:50], PipelineConfig.model_validate({"verify": {"enabled": False}}))
+    assert all(o.verification is None for o in off)
+
+
+def test_config_is_strict_and_frozen() -> None:
+    with pytest.raises(ValidationError):
+        VerifyConfig(candidates="all")
+    with pytest.raises(ValidationError):
+        VerifyConfig(frames_per_node=0)
+    with pytest.raises(ValidationError):
+        VerifyConfig(nope=1)
+    with pytest.raises(ValidationError):
+        VerifyConfig().enabled = False  # type: ignore[misc]
+
+
+def test_store_stays_small() -> None:
+    """Stored scans are float32 and thinned: 100k frames stay well under 1 GB."""
+    cfg = VerifyConfig()
+    v = Verifier(cfg)
+    segs = _world(1)
+    for i in range(20):
+        f = Frame(seq=i, stamp_s=float(i), ranges_m=np.repeat(_cast(segs, POSE_A, 361), 1),
+                  angle_min_rad=-np.pi / 2, angle_increment_rad=np.pi / 360, max_range_m=50.0,
+                  odom_delta=np.zeros(3))
+        v.step(f, _label(i, 0, float(i)), _belief(i))
+    pts = [v.store.points_of(i) for i in range(20)]
+    assert all(len(p) <= cfg.max_stored_points for p in pts)
+    per_frame = cfg.max_stored_points * 2 * 4 + cfg.descriptor_size * 4
+    assert per_frame * 100_000 < 0.5e9
+
+
+def test_verified_confidence_beats_the_filter_on_the_first_intel_frames() -> None:
+    """Real data: on the first 300 Intel frames the verified confidence ranks correct node claims
+    better (PR-AUC, node level, r = 3 m) than the filter's own confidence."""
+    from hiermap.eval.groundtruth import build_ground_truth, gt_poses
+    from hiermap.eval.ours import node_matches, node_of_frame, verified_node_matches
+    from hiermap.eval.protocol import score_method
+    from schemas.recording import read_frames
+
+    frames = list(read_frames(REPO / "recordings" / "intel.mcap"))[:300]
+    steps = run_batch(frames, PipelineConfig())
+    nodes = node_of_frame([s.label for s in steps], frames)
+    gt = build_ground_truth(gt_poses(frames), 3.0, 1.0, 10.0)
+    assert gt.n_revisits > 20
+    unver = score_method(gt, node_matches([s.belief for s in steps], frames), nodes).curve
+    ver = score_method(gt, verified_node_matches([s.verification for s in steps], frames), nodes).curve
+    assert ver.pr_auc > unver.pr_auc + 0.05
+    assert ver.f1_max > unver.f1_max
+
+
+def test_bench_verify_command_prints_a_table() -> None:
+    from typer.testing import CliRunner
+
+    from services.cli import app
+
+    rec = str(REPO / "recordings" / "intel.mcap")
+    res = CliRunner().invoke(app, ["bench", "verify", rec, "--limit", "80"])
+    assert res.exit_code == 0, res.output
+    assert "Verifier.step per frame" in res.output and "│     80 │" in res.output
+    bad = CliRunner().invoke(app, ["bench", "verify", str(REPO / "recordings" / "intel.mcap"),
+                                   "--set", "verify.frames_per_node=0"])
+    from hiermap.errors import ConfigError  # the CLI's root handler prints it as one line, exit 2
+
+    assert isinstance(bad.exception, ConfigError) and "verify.frames_per_node=0" in str(bad.exception)
