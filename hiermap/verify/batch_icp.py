@@ -31,8 +31,8 @@ def pad_targets(targets: list[np.ndarray], fill: float = FAR_M) -> np.ndarray:
 
 
 def icp_batch(src: np.ndarray, tgt: np.ndarray, pose0: np.ndarray, n_iter: int, max_corr_m: float,
-              inlier_m: float, tgt_normals: np.ndarray | None = None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              inlier_m: float, tgt_normals: np.ndarray | None = None, tol_m: float = 1e-3,
+              tol_rad: float = 1e-4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Align src (m, 2) to each of tgt (B, k, 2) (padded with `pad_targets`), metres.
 
     pose0: (B, 3) initial x_m, y_m, theta_rad of the source frame in each target frame.
@@ -40,11 +40,12 @@ def icp_batch(src: np.ndarray, tgt: np.ndarray, pose0: np.ndarray, n_iter: int, 
     to point-to-plane (Chen & Medioni 1992: minimise Σ (n·(R p + t − q))², linearised in the angle,
     solved per problem as a damped 3×3 system); it converges in a few iterations and does not suffer
     from the two scans sampling a wall at different points. None: point-to-point (closed form).
-    Returns pose (B, 3) after `n_iter` iterations, inlier ratio (B,) (source points within inlier_m of
+    Stops early when every problem's last update is below tol_m and tol_rad.
+    Returns pose (B, 3) after at most `n_iter` iterations, inlier ratio (B,) (source points within inlier_m of
     a target point) and inlier RMS (B,) metres (point-to-plane distance when normals are given and
     valid; inf when a problem has no inlier). A problem with < 3 pairs inside the gate keeps its pose."""
     m = src.shape[0]
-    near = _Nearest(tgt, m)
+    near = NearestTarget(tgt, m)
     nz = None
     if tgt_normals is not None:
         nz = (tgt_normals[:, :, 0] + 1j * tgt_normals[:, :, 1]).reshape(-1)
@@ -63,6 +64,8 @@ def icp_batch(src: np.ndarray, tgt: np.ndarray, pose0: np.ndarray, n_iter: int, 
         else:
             r, t = _point_step(moved, dst, w)
         rot, trans = r * rot, r * trans + t
+        if np.all(np.abs(t) < tol_m) and np.all(np.abs(np.angle(r)) < tol_rad):
+            break  # every problem has converged (deterministic: depends on the data only)
     moved = rot[:, None] * zs[None, :] + trans[:, None]
     dst, d2, flat = near(moved)
     inl = d2 <= inlier_m * inlier_m
@@ -98,19 +101,18 @@ def _plane_step(moved: np.ndarray, dst: np.ndarray, nrm: np.ndarray, w: np.ndarr
     ok = n >= 3
     cs = (w * moved).sum(axis=1) / np.maximum(n, 1.0)
     a = moved - cs[:, None]
-    J = np.stack([nrm.real, nrm.imag, (np.conj(nrm) * (1j * a)).real], axis=2)  # (B, m, 3)
-    res = (np.conj(nrm) * (dst - moved)).real  # (B, m)
-    Jw = J * w[:, :, None]
-    H = np.einsum("bmi,bmj->bij", Jw, J)
-    g = np.einsum("bmi,bm->bi", Jw, res)
-    H += (1e-6 * np.trace(H, axis1=1, axis2=2)[:, None, None] + 1e-9) * np.eye(3)
+    M = np.stack([nrm.real, nrm.imag, nrm.imag * a.real - nrm.real * a.imag,
+                  (np.conj(nrm) * (dst - moved)).real], axis=1)  # (B, 4, m): J columns and residual
+    HG = np.matmul(M * w[:, None, :], M.transpose(0, 2, 1))  # (B, 4, 4): [JᵀWJ | JᵀWr]
+    H, g = HG[:, :3, :3], HG[:, :3, 3]
+    H += (1e-6 * (H[:, 0, 0] + H[:, 1, 1] + H[:, 2, 2]) + 1e-9)[:, None, None] * np.eye(3)
     x = np.linalg.solve(H, g[:, :, None])[:, :, 0]
     x = np.where(ok[:, None], x, 0.0)
     r = np.exp(1j * x[:, 2])
     return r, cs * (1.0 - r) + x[:, 0] + 1j * x[:, 1]
 
 
-class _Nearest:
+class NearestTarget:
     """Nearest target point of each moved source point, for B problems of m source points.
 
     The search ranks |w|² − 2⟨z, w⟩ (the |z|² term is constant per source point) as one float32

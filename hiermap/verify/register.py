@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hiermap.verify.batch_icp import icp_batch, pad_targets
+from hiermap.verify.batch_icp import NearestTarget, icp_batch, pad_targets
 from hiermap.verify.config import VerifyConfig
 
 
@@ -62,7 +62,9 @@ def register_best(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyCon
     score = ratio_b / max(rms_b, cfg.rms_floor_m) if ratio_b > 0 and np.isfinite(rms_b) else 0.0
     constraint = 1.0
     if cfg.constraint_power > 0 and score > 0:
-        constraint = translation_constraint(src, tgt[b // len(rots)], pose_b, cfg.inlier_m)
+        k = b // len(rots)
+        tn = target_normals[usable[k]] if target_normals is not None else normals(targets[usable[k]])[0]
+        constraint = translation_constraint(src, targets[usable[k]], tn, pose_b, cfg.inlier_m)
         score *= constraint ** cfg.constraint_power
     return Registration(usable[b // len(rots)], pose_b, ratio_b, rms_b if np.isfinite(rms_b) else 0.0,
                         float(score), float(constraint))
@@ -84,19 +86,19 @@ def normals(pts: np.ndarray, max_gap_m: float = 1.5) -> tuple[np.ndarray, np.nda
     return np.where(ok[:, None], n, 0.0), ok
 
 
-def translation_constraint(src: np.ndarray, target: np.ndarray, pose: np.ndarray, inlier_m: float) -> float:
+def translation_constraint(src: np.ndarray, target: np.ndarray, target_normals: np.ndarray, pose: np.ndarray,
+                           inlier_m: float) -> float:
     """How well the inlier pairs pin down translation, in [0, 1]: λmin/λmax of Σ n nᵀ over the target
     normals n at the inliers' matches (0: all surfaces parallel, e.g. a featureless corridor, where ICP
-    slides; 1: surfaces in every direction). src (m, 2), target (k, 2) metres, pose (3,)."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    moved = src @ np.array([[c, s], [-s, c]]) + pose[:2]
-    d2 = ((moved[:, None, :] - target[None, :, :]) ** 2).sum(axis=2)
-    j = np.argmin(d2, axis=1)
-    inl = d2[np.arange(len(src)), j] <= inlier_m * inlier_m
-    n, ok = normals(target)
-    use = inl & ok[j]
+    slides; 1: surfaces in every direction). src (m, 2), target (k, 2) metres, target_normals (k, 2)
+    unit (zero rows: none), pose (3,) of the source in the target frame."""
+    near = NearestTarget(target[None], len(src))
+    z = (np.cos(pose[2]) + 1j * np.sin(pose[2])) * (src[:, 0] + 1j * src[:, 1]) + (pose[0] + 1j * pose[1])
+    _, d2, flat = near(z[None])
+    nn = target_normals[flat[0]]
+    use = (d2[0] <= inlier_m * inlier_m) & (np.abs(nn).sum(axis=1) > 0)
     if use.sum() < 3:
         return 0.0
-    nn = n[j[use]]
+    nn = nn[use]
     ev = np.linalg.eigvalsh(nn.T @ nn)
     return float(min(max(ev[0] / ev[1], 0.0), 1.0)) if ev[1] > 0 else 0.0  # eigvalsh may give -1e-17
