@@ -165,3 +165,13 @@ def test_filter_rejects_bad_input_without_state_change() -> None:
         tf.step(_label(2, 0, 0, 2.0, False, False), EigenFrame(2, 0, w), bad_model)  # λ mismatch
     b, _ = tf.step(_label(2, 0, 0, 2.0, False, False), EigenFrame(2, 0, w), None)
     assert b.seq == 2 and b.p_unmapped == pytest.approx(1.0)
+
+
+def test_filter_map_costs_runs_on_a_small_map() -> None:
+    """The map-size bench (`hiermap.benchmarks.core.filter_map_costs`) drives the filter to a model of
+    n nodes with 5 exemplars each and times the steps after it."""
+    from hiermap.benchmarks.core import filter_map_costs
+
+    rows = filter_map_costs((20, 40), n_measure=30)
+    assert [(n, k) for n, k, _ in rows] == [(20, 100), (40, 200)]
+    assert all(c.n == 30 and 0.0 < c.median_ms <= c.p99_ms for _, _, c in rows)
