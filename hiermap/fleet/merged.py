@@ -64,7 +64,7 @@ def register_fleet(frames_by_vehicle: dict[str, Sequence[Any]], image: Any, lcai
     from dataclasses import replace
 
     from hiermap.lcai.config import ConfigurationConfig, LcaiConfig
-    from hiermap.lcai.configuration import build_configuration, ground_truth_origins, with_loops
+    from hiermap.lcai.configuration import build_configuration, ground_truth_origins, submap_paths, with_loops
     from hiermap.lcai.evaluation import loop_pairs_from_ground_truth, submap_errors
     from hiermap.lcai.optimize import optimize
     from hiermap.segmentation import SegmentationConfig, Segmenter
@@ -78,7 +78,7 @@ def register_fleet(frames_by_vehicle: dict[str, Sequence[Any]], image: Any, lcai
         conf, clouds = build_configuration(frames, labels, ConfigurationConfig(),
                                            start_pose=frames[0].gt_pose)
         conf = with_loops(conf, loop_pairs_from_ground_truth(frames, labels))
-        res = optimize(conf, clouds, image, cfg)
+        res = optimize(conf, clouds, image, cfg, paths=submap_paths(frames, labels, frames[0].gt_pose))
         gt = ground_truth_origins(frames, labels)
         rms_o, e_o = submap_errors(conf.poses, gt)
         rms_l, e_l = submap_errors(res.final.poses, gt)
