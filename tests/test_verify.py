@@ -231,8 +231,10 @@ def test_pipeline_runs_verify_after_the_filter_and_can_switch_it_off() -> None:
         assert o.verification is not None
         assert (o.verification.node_id, o.verification.matched_seq, o.verification.score) == \
             (want.node_id, want.matched_seq, want.score)
-        assert o.verification.node_id == (o.belief.node_id if o.belief.relocalized else NO_NODE) or \
-            o.verification.node_id in {p.node_id for p in o.belief.topk}
+        if o.belief.relocalized:  # the MAP node or one of its chain neighbours (candidates="neighbours")
+            assert abs(o.verification.node_id - o.belief.node_id) <= 1
+        else:
+            assert o.verification.node_id == NO_NODE
     off = run_batch(frames[:50], PipelineConfig.model_validate({"verify": {"enabled": False}}))
     assert all(o.verification is None for o in off)
 
@@ -297,3 +299,17 @@ def test_bench_verify_command_prints_a_table() -> None:
     from hiermap.errors import ConfigError  # the CLI's root handler prints it as one line, exit 2
 
     assert isinstance(bad.exception, ConfigError) and "verify.frames_per_node=0" in str(bad.exception)
+
+
+def test_neighbours_mode_corrects_a_claim_one_node_off_but_never_jumps_far() -> None:
+    stored = [(_frame(0, _world(3), POSE_A), 0, 0.0), (_frame(1, _world(1), POSE_A), 1, 2.0),
+              (_frame(2, _world(5), POSE_A), 2, 4.0), (_frame(3, _world(1), POSE_A), 6, 12.0)]
+    query = _frame(4, _world(1), POSE_A + np.array([0.2, -0.1, 0.1]))
+    v = Verifier(VerifyConfig(candidates="neighbours"))
+    _stored(v, stored)
+    out = v.step(query, _label(4, 9, 60.0), _belief(4, node=2))  # the filter is one node off
+    assert out.node_id == 1 and out.matched_seq == 1
+    w = Verifier(VerifyConfig(candidates="neighbours"))
+    _stored(w, stored)
+    far = w.step(query, _label(4, 9, 60.0), _belief(4, node=4))  # node 6 matches but is not a neighbour
+    assert far.node_id == 4 and far.matched_seq == -1 and far.score == 0.0

@@ -16,10 +16,12 @@ class VerifyConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     enabled: bool = Field(True, description="False: the pipeline skips verification (thesis-pure method)")
-    candidates: str = Field("map", pattern="^(map|topk)$",
-                            description="map: verify the filter's MAP node; topk: re-rank its top-k nodes")
+    candidates: str = Field("neighbours", pattern="^(map|neighbours|topk)$",
+                            description="map: verify the filter's MAP node; neighbours: the MAP node and "
+                            "its two neighbours in the node chain; topk: re-rank its top-k nodes")
     top_k: int = Field(3, ge=1, description="nodes of the belief's top-k re-ranked when candidates=topk")
-    frames_per_node: int = Field(3, ge=1, description="stored frames of a node tried, nearest in appearance")
+    frames_per_node: int = Field(5, ge=1, description="stored frames tried, nearest in appearance: per node "
+                                 "(map, topk) or in all (neighbours)")
     exclusion_m: float = Field(10.0, ge=0, description="stored frames less than this travel back are skipped")
     descriptor_size: int = Field(32, ge=4, description="quantiles of the sorted ranges used to pick frames")
     descriptor_clip_m: float = Field(20.0, gt=0, description="ranges clipped here in the descriptor")

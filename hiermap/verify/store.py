@@ -50,6 +50,7 @@ class ScanStore:
         self._pts: list[np.ndarray] = []
         self._nrm: list[np.ndarray] = []
         self._node_frames: dict[int, list[int]] = {}
+        self._node: list[int] = []
 
     def __len__(self) -> int:
         return len(self.seqs)
@@ -65,17 +66,24 @@ class ScanStore:
         self.seqs.append(int(seq))
         self.travelled_m.append(float(travelled_m))
         self._node_frames.setdefault(int(node_id), []).append(i)
+        self._node.append(int(node_id))
 
-    def nearest_of_node(self, node_id: int, desc: np.ndarray, max_travel_m: float, k: int) -> list[int]:
-        """Up to k stored indices of `node_id` with travel <= max_travel_m, nearest to desc (stable)."""
-        members = [i for i in self._node_frames.get(int(node_id), ()) if self.travelled_m[i] <= max_travel_m]
-        if len(members) <= k:
-            idx = np.asarray(members, np.int64)
-            d = ((self._desc[idx] - desc) ** 2).sum(axis=1) if len(idx) else np.zeros(0)
-            return [int(i) for i in idx[np.argsort(d, kind="stable")]]
-        idx = np.asarray(members, np.int64)
+    def nearest_of_node(self, node_id: int | list[int], desc: np.ndarray, max_travel_m: float,
+                        k: int) -> list[int]:
+        """Up to k stored indices of `node_id` (or of any node of a list) with travel <= max_travel_m,
+        nearest to desc (stable: ties keep insertion order)."""
+        nodes = [node_id] if isinstance(node_id, int) else node_id
+        members = [i for n in nodes for i in self._node_frames.get(int(n), ())
+                   if self.travelled_m[i] <= max_travel_m]
+        idx = np.asarray(sorted(members), np.int64)
+        if len(idx) == 0:
+            return []
         d = ((self._desc[idx] - desc) ** 2).sum(axis=1)
         return [int(i) for i in idx[np.argsort(d, kind="stable")[:k]]]
+
+    def node_of(self, i: int) -> int:
+        """Node id of stored frame i."""
+        return self._node[i]
 
     def normals_of(self, i: int) -> np.ndarray:
         """(m, 2) float64 unit normals of stored frame i's points (zero rows: no normal)."""

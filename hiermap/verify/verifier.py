@@ -4,12 +4,15 @@ Not part of the thesis: Chen's filter (§3.5) names a mapped node from appearanc
 posterior is a poor confidence when places alias. `Verifier.step(frame, label, belief)` runs after
 the filter on every frame, in seq order:
 
-1. when `belief.relocalized`, the candidate nodes are the MAP node (`candidates="map"`) or the
-   belief's top-k mapped nodes (`"topk"`); for each, the `frames_per_node` stored frames of that
-   node nearest in appearance (sorted-range quantiles, `store.descriptor`) whose travel lies more
-   than `exclusion_m` behind the current frame are registered to the current scan
-   (`register.register`, ICP); the best registration over all of them names the verified node;
-2. the verified confidence is the ICP score, optionally times the filter's posterior (`confidence`);
+1. when `belief.relocalized`, the candidates are the `frames_per_node` stored frames nearest in
+   appearance (sorted-range quantiles, `store.descriptor`) among the MAP node and its two
+   neighbours in the node chain (`candidates="neighbours"`, default: the filter is often one node
+   off), or, per node, of the MAP node (`"map"`) or of each of the belief's top-k nodes (`"topk"`),
+   always only frames whose travel lies more than `exclusion_m` behind the current frame. They are
+   registered to the current scan (`register.register_best`, ICP); the best registration names the
+   verified node and frame;
+2. the verified confidence is the ICP score × a corridor factor, optionally times the filter's
+   posterior (`confidence`);
 3. the current frame is stored under its own node (`label.node_id`) for later frames.
 
 Bad input (duplicate/out-of-order seq, label/belief seq differing from the frame's) raises
@@ -79,10 +82,16 @@ class Verifier:
             src = src[np.round(np.linspace(0.0, len(src) - 1, cfg.max_source_points)).astype(np.int64)]
         idx: list[int] = []
         owner: list[tuple[int, float]] = []
-        for node, prob in self._candidates(belief):
-            for i in self.store.nearest_of_node(node, desc, max_travel_m, cfg.frames_per_node):
+        if cfg.candidates == "neighbours":  # the MAP node and the nodes before and after it
+            nb = [belief.node_id, belief.node_id - 1, belief.node_id + 1]
+            for i in self.store.nearest_of_node(nb, desc, max_travel_m, cfg.frames_per_node):
                 idx.append(i)
-                owner.append((node, prob))
+                owner.append((self.store.node_of(i), float(belief.prob)))
+        else:
+            for node, prob in self._candidates(belief):
+                for i in self.store.nearest_of_node(node, desc, max_travel_m, cfg.frames_per_node):
+                    idx.append(i)
+                    owner.append((node, prob))
         reg = register_best(src, [self.store.points_of(i) for i in idx], cfg,
                             [self.store.normals_of(i) for i in idx]) if idx else None
         if reg is None:  # the named node has no usable stored frame outside the exclusion window
