@@ -6,7 +6,8 @@
   v_i = σ^i/λ: log p = −(λ/2) log(2π v_i) − ‖W̄^i − W_t‖² / (2 v_i).
 
 Nodes with exemplar frames (node-appearance extension, docs/method-impl.md) use the same kernel
-around their nearest exemplar (`nearest_exemplar_loglik`). The unmapped state T^0 may use a
+around their nearest exemplar (`NearestExemplar`, kept per model by the filter; the reference form
+`nearest_exemplar_loglik` gives the same values). The unmapped state T^0 may use a
 background log-likelihood: for "gaussian" the density of W_t under the whole map's distribution
 N(0, diag(eigenvalues)) (the PCA model itself), for "thesis" a constant.
 """
