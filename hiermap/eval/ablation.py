@@ -11,7 +11,8 @@ default study (`DEFAULT_VARIANTS`):
 * wavelet+heading vs heading-only segmentation (heading-only: `segmentation.appearance_threshold_m`
   set to 1e9, so δ_app never fires);
 * geometric verification (`hiermap.verify`, not in the thesis) off (the filter alone, thesis-pure),
-  on the MAP node (default) and re-ranking the filter's top-k nodes.
+  on the MAP node only, on the MAP node and its chain neighbours (default) and re-ranking the
+  filter's top-k nodes.
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ DEFAULT_VARIANTS: dict[str, dict[str, Any]] = {
     "alignment=off": {"alignment.enabled": False},
     "segmentation=heading-only": {"segmentation.appearance_threshold_m": 1e9},
     "verify=off": {"verify.enabled": False},
-    "verify=map": {"verify.candidates": "map"},
-    "verify=topk": {"verify.candidates": "topk"},
+    "verify=map": {"verify.candidates": "map", "verify.frames_per_node": 3},
+    "verify=neighbours": {"verify.candidates": "neighbours"},
+    "verify=topk": {"verify.candidates": "topk", "verify.frames_per_node": 3},
 }
 
 
