@@ -25,7 +25,7 @@ class Verification(WireMessage):
     frame of that node the scan registered best to (-1 if none); T_matched_scan (3,) float64
     (x_m, y_m, theta_rad): pose of the current scan in that stored frame's sensor frame;
     inlier_ratio in [0, 1]; rms_m >= 0 (RMS of the inliers, metres); score >= 0
-    (inlier_ratio / max(rms_m, floor), 0 when unverified); confidence: the score the
+    (inlier_ratio / max(rms_m, floor) x corridor factor^p, 0 when unverified); confidence: the score the
     precision-recall sweep thresholds (finite, defined on every frame).
     """
 
