@@ -1,15 +1,19 @@
-"""LCAI core: pose algebra identities, configuration from odometry, image georeference, GVF solvers."""
+"""LCAI core: pose algebra identities, configuration from odometry, image georeference, GVF solvers
+(explicit, geometric multigrid, pyamg AMG, SuperLU: synthetic and real edge maps, bad input)."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from hiermap.lcai.config import ConfigurationConfig
+from hiermap.lcai.config import ConfigurationConfig, LcaiConfig, LcaiError
 from hiermap.lcai.configuration import build_configuration, dead_reckon, ground_truth_origins
-from hiermap.lcai.gvf import gvf_explicit, gvf_sparse
-from hiermap.lcai.image import bilinear, pixel_to_world, world_to_pixel
+from hiermap.lcai.gvf import _grid_laplacian, gvf, gvf_explicit, gvf_sparse
+from hiermap.lcai.image import bilinear, edge_map, pixel_to_world, world_to_pixel
+from hiermap.lcai.multigrid import GridMultigrid, grid_operator, interpolation_1d
 from hiermap.lcai.poses import chain, compose, inverse, relative, transform_points, unchain, wrap_angle
 from hiermap.lcai.synthetic import label_by_distance
 from hiermap.types import Frame, GeoImage
@@ -117,16 +121,129 @@ def test_gvf_explicit_and_sparse_solvers_agree() -> None:
     f = cv2.GaussianBlur(f, (0, 0), 1.0)
     f /= f.max()
     amg = gvf_sparse(f, 0.2, "amg", tol=1e-10)
+    gmg = gvf_sparse(f, 0.2, "gmg", tol=1e-10)
     direct = gvf_sparse(f, 0.2, "splu")
     expl = gvf_explicit(f, 0.2, iterations=6000, dt=1.0)
     scale = np.abs(direct).max()
     assert np.abs(amg - direct).max() < 1e-6 * scale
+    assert np.abs(gmg - direct).max() < 1e-6 * scale
     assert np.abs(expl - direct).max() < 1e-3 * scale
     few = gvf_explicit(f, 0.2, iterations=20)
     assert np.abs(few - direct).max() > 1e-2 * scale  # the solvers are not trivially equal
     # the field points towards the edges from afar (capture range): at (row 25, col 3) it points up/right
     v = direct[25, 3]
     assert v[1] < 0 or v[0] > 0
+
+
+REC = Path(__file__).resolve().parents[1] / "recordings"
+
+
+def _rel_residual(f: np.ndarray, V: np.ndarray, mu: float = 0.2) -> float:
+    """‖b − AV‖ / ‖b‖ of the GVF steady state, both components, with the independent kron Laplacian."""
+    fv, fu = np.gradient(f)
+    c = (fu * fu + fv * fv).reshape(-1)
+    h, w = f.shape
+    A = _grid_laplacian(h, w) * mu
+    A.setdiag(A.diagonal() + c)
+    b = np.stack([c * fu.reshape(-1), c * fv.reshape(-1)], axis=1)
+    return float(np.linalg.norm(b - A @ V.reshape(-1, 2)) / np.linalg.norm(b))
+
+
+def test_grid_operator_and_interpolation() -> None:
+    rng = np.random.default_rng(7)
+    for h, w in ((1, 7), (5, 1), (6, 9), (13, 8)):
+        c = rng.random((h, w))
+        dense = np.diag(c.reshape(-1)) + 0.3 * _grid_laplacian(h, w).toarray()
+        assert np.allclose(grid_operator(c, 0.3).toarray(), dense)
+    for n in (1, 2, 7, 8):
+        P = interpolation_1d(n).toarray()
+        assert P.shape == (n, (n + 1) // 2)
+        assert np.allclose(P.sum(axis=1), 1.0)  # constants are interpolated exactly
+        assert np.allclose(P[::2], np.eye((n + 1) // 2)[: P[::2].shape[0]])  # coarse nodes are injected
+
+
+def test_gvf_multigrid_matches_direct_on_synthetic_maps() -> None:
+    """Odd and even, non-square shapes; at the default tolerance and at a tight one; both smoothers."""
+    from hiermap.lcai.bench import edge_field
+
+    for f in (edge_field(96)[:, :-5], edge_field(129, seed=3)):
+        direct = gvf_sparse(f, 0.2, "splu")
+        scale = np.abs(direct).max()
+        tight = gvf_sparse(f, 0.2, "gmg", tol=1e-10)
+        assert np.abs(tight - direct).max() < 1e-7 * scale
+        default = gvf(f, 0.2)  # solver "sparse" = gmg at tol 1e-5
+        assert _rel_residual(f, default) <= 1e-5
+        assert np.abs(default - direct).max() < 1e-3 * scale
+        fu, fv = np.gradient(f)[::-1]
+        c = fu * fu + fv * fv
+        mg = GridMultigrid(grid_operator(c, 0.2), f.shape, smoother="jacobi")  # the no-pyamg path
+        x, its, rel = mg.solve((c * fu).reshape(-1), 1e-8)
+        assert rel <= 1e-8 and its <= 20
+        assert np.abs(x - direct[..., 0].reshape(-1)).max() < 1e-5 * scale
+
+
+def _real_edge_maps() -> dict[str, np.ndarray]:
+    from hiermap.lcai.legend import resolve_edge_method
+    from hiermap.lcai.render import render_reference
+    from schemas.recording import read_frames, read_images
+
+    cfg = LcaiConfig()
+    images = {
+        "jungle": read_images(REC / "jungle.mcap")[-1],
+        "monaco": read_images(REC / "monaco.mcap")[-1],
+        "aces": render_reference(read_frames(REC / "aces.mcap"), 0.2),
+    }
+    out = {}
+    for name, im in images.items():
+        method, band = resolve_edge_method(im, cfg.edge_method, cfg.structure_gray, "gradient")
+        out[name] = edge_map(im, method, cfg.blur_px, band)[1]  # as optimize() builds f for the GVF
+    return out
+
+
+@pytest.mark.skipif(not (REC / "monaco.mcap").exists(), reason="bundled recordings missing")
+def test_gvf_multigrid_matches_direct_on_real_edge_maps() -> None:
+    """The recordings' own images (jungle photo-like render, Monaco facade map, ACES scan render):
+    |∇f|² jumps by orders of magnitude between edges and flat ground. A 200 × 170 window of each
+    (SuperLU on the full 1261² Monaco map would take ~20 s; `hiermap bench lcai` times the full size)."""
+    for name, f in _real_edge_maps().items():
+        h, w = f.shape
+        win = f[h // 2 - 100 : h // 2 + 100, w // 2 - 85 : w // 2 + 85]
+        fu, fv = np.gradient(win)[::-1]
+        c = fu * fu + fv * fv
+        assert np.median(c) < 1e-3 * c.max(), name  # the coefficient jumps: most pixels are near-flat
+        direct = gvf_sparse(win, 0.2, "splu")
+        gmg = gvf_sparse(win, 0.2, "gmg")
+        assert _rel_residual(win, gmg) <= 1e-5, name
+        assert np.abs(gmg - direct).max() < 1e-3 * np.abs(direct).max(), name
+
+
+def test_gvf_bad_input_names_the_field() -> None:
+    f = np.zeros((20, 20))
+    f[10, 5:15] = 1.0
+    with pytest.raises(LcaiError, match="flat"):
+        gvf_sparse(np.zeros((20, 20)))
+    bad = f.copy()
+    bad[3, 3] = np.nan
+    for call, match in (
+        (lambda: gvf_sparse(bad), "non-finite"),
+        (lambda: gvf_explicit(bad), "non-finite"),
+        (lambda: gvf_sparse(np.ones(20)), "2-D"),
+        (lambda: gvf_sparse(f.astype(complex)), "dtype"),
+        (lambda: gvf_sparse(f, mu=0.0), "mu"),
+        (lambda: gvf_sparse(f, mu=float("nan")), "mu"),
+        (lambda: gvf_sparse(f, method="cholmod"), "method"),
+        (lambda: gvf_sparse(f, tol=0.0), "tol"),
+        (lambda: gvf(f, solver="fast"), "gvf_solver"),
+        (lambda: GridMultigrid(grid_operator(f, 0.2), (20, 21)), "shape"),
+        (lambda: GridMultigrid(grid_operator(f, 0.2), (20, 20), smoother="sor"), "smoother"),
+        (lambda: GridMultigrid(grid_operator(np.zeros((20, 20)), 0.2), (20, 20)), "positive definite"),
+        (lambda: GridMultigrid(grid_operator(f, 0.2), (20, 20)).solve(np.ones(400), 1e-14, 1), "maxiter"),
+    ):
+        with pytest.raises(LcaiError, match=match):
+            call()
+    with pytest.raises(ValueError):
+        LcaiConfig(gvf_solver="fast")
+    assert np.allclose(gvf(f, solver="amg"), gvf(f, solver="splu"), atol=1e-4)
 
 
 def test_configuration_bad_labels() -> None:

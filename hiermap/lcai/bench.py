@@ -1,4 +1,4 @@
-"""Benchmarks of LCAI (thesis §4.5.4 eq 4.54, §4.5.9): GVF time vs image size for both solvers,
+"""Benchmarks of LCAI (thesis §4.5.4 eq 4.54, §4.5.9): GVF time vs image size for every solver,
 the whole LCAI on a synthetic 32-submap chain, and GA time vs population × generations × points.
 Each function returns rows (dicts) for the CLI to print; wall and CPU seconds are both reported
 (CPU time is the honest figure on a shared machine)."""
@@ -37,29 +37,54 @@ def edge_field(n: int, seed: int = 0) -> np.ndarray:
     return (img / img.max()).astype(np.float64)
 
 
+def gvf_solver_rows(
+    f: np.ndarray, name: str = "", explicit_iterations: int = 160, repeat: int = 3, tol: float = 1e-5
+) -> list[dict]:
+    """Every GVF solver on one edge map f (H, W): best-of-`repeat` wall and CPU seconds, and the
+    largest difference to the SuperLU steady state (`dv_max_e6`: max |V − V_splu| × 10⁶ in V's units, f per
+    pixel; `dv_rel_ppm`: the same per million of max |V_splu|)."""
+    h, w = f.shape
+    solvers: list[tuple[str, Callable[[], np.ndarray]]] = [
+        ("sparse-gmg", lambda: gvf_sparse(f, 0.2, "gmg", tol)),
+        ("sparse-amg", lambda: gvf_sparse(f, 0.2, "amg", tol)),
+        ("sparse-splu", lambda: gvf_sparse(f, 0.2, "splu")),
+        (f"explicit-{explicit_iterations}", lambda: gvf_explicit(f, 0.2, explicit_iterations)),
+    ]
+    if h * w > 1024 * 1024:
+        solvers = [s for s in solvers if s[0] != "sparse-splu"]
+    out: dict[str, np.ndarray] = {}
+    rows = []
+    for sname, fn in solvers:
+        runs = []
+        for _ in range(repeat if h * w <= 512 * 512 else 1):
+            wall, cpu = time.perf_counter(), time.process_time()
+            out[sname] = fn()
+            runs.append((time.perf_counter() - wall, time.process_time() - cpu))
+        rows.append(
+            {
+                "size": name or f"{w}x{h}",
+                "solver": sname,
+                "wall_s": min(r[0] for r in runs),
+                "cpu_s": min(r[1] for r in runs),
+            }
+        )
+    ref = out.get("sparse-splu")
+    for row in rows:
+        if ref is not None:
+            d = float(np.abs(out[row["solver"]] - ref).max())
+            row["dv_max_e6"] = 1e6 * d  # max |V − V_splu| over pixels and components, × 10⁶
+            row["dv_rel_ppm"] = 1e6 * d / float(np.abs(ref).max())  # the same, per million of max |V|
+    return rows
+
+
 def bench_gvf(
     sizes: tuple[int, ...] = (128, 256, 512, 1024), explicit_iterations: int = 160, repeat: int = 3
 ) -> list[dict]:
-    """Best of `repeat` runs (wall and CPU separately), the timeit convention on a shared machine."""
+    """GVF solvers on a synthetic road-like edge map per size; best of `repeat` runs (wall and CPU
+    separately, the timeit convention on a shared machine); each row also has the difference to SuperLU."""
     rows = []
     for n in sizes:
-        f = edge_field(n)
-        for name, fn in (
-            ("sparse-amg", lambda f=f: gvf_sparse(f, 0.2, "amg")),
-            ("sparse-splu", lambda f=f: gvf_sparse(f, 0.2, "splu")),
-            (f"explicit-{explicit_iterations}", lambda f=f: gvf_explicit(f, 0.2, explicit_iterations)),
-        ):
-            if name == "sparse-splu" and n > 1024:
-                continue
-            runs = [_timed(fn) for _ in range(repeat if n <= 512 else 1)]
-            rows.append(
-                {
-                    "size": f"{n}x{n}",
-                    "solver": name,
-                    "wall_s": min(r[0] for r in runs),
-                    "cpu_s": min(r[1] for r in runs),
-                }
-            )
+        rows += gvf_solver_rows(edge_field(n), f"{n}x{n}", explicit_iterations, repeat)
     return rows
 
 

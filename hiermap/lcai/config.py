@@ -110,7 +110,11 @@ class LcaiConfig(BaseModel):
     seed: int = 0
     # GVF + snake
     gvf_mu: float = Field(0.2, gt=0, description="μ of eq 4.41")
-    gvf_solver: Literal["sparse", "explicit"] = "sparse"
+    gvf_solver: Literal["sparse", "gmg", "amg", "splu", "explicit"] = Field(
+        "sparse",
+        description="GVF solver: 'sparse' = exact steady state by the fastest exact method (geometric "
+        "multigrid, 'gmg'); 'amg' (pyamg Ruge–Stüben, the old default), 'splu' (direct), 'explicit' (thesis)",
+    )
     gvf_iterations: int = Field(160, ge=1, description="iterations of the explicit GVF solver (thesis 160)")
     snake_iterations: int = Field(30, ge=0, description="maximum snake iterations (thesis converges in 6)")
     snake_step_px: float = Field(1.0, gt=0, description="largest translation per snake iteration, pixels")
