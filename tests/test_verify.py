@@ -68,7 +68,8 @@ def _stored(v: Verifier, items: list[tuple[Frame, int, float]]) -> None:
     """Store frames (frame, node, travelled_m) with unrelocalized beliefs."""
     for f, node, s in items:
         out = v.step(f, _label(f.seq, node, s), _belief(f.seq))
-        assert out.node_id == NO_NODE and out.score == 0.0 and out.confidence == 0.0
+        if v.cfg.global_frames == 0:  # the global search verifies unrelocalized frames too
+            assert out.node_id == NO_NODE and out.score == 0.0 and out.confidence == 0.0
 
 
 POSE_A = np.array([6.0, 7.0, 0.3])
@@ -313,3 +314,49 @@ def test_neighbours_mode_corrects_a_claim_one_node_off_but_never_jumps_far() -> 
     _stored(w, stored)
     far = w.step(query, _label(4, 9, 60.0), _belief(4, node=4))  # node 6 matches but is not a neighbour
     assert far.node_id == 4 and far.matched_seq == -1 and far.score == 0.0
+
+
+def test_global_search_recovers_a_revisit_the_filter_misnames() -> None:
+    """The filter names node 2 (a different place); node 6 is the revisit, far from the claim in the
+    chain: only the global appearance search finds it, and its confidence carries the prior floor."""
+    stored = [(_frame(0, _world(3), POSE_A), 0, 0.0), (_frame(1, _world(5), POSE_A), 1, 2.0),
+              (_frame(2, _world(7), POSE_A), 2, 4.0), (_frame(3, _world(1), POSE_A), 6, 12.0)]
+    query = _frame(4, _world(1), POSE_A + np.array([0.2, -0.1, 0.1]))
+    outs = {}
+    for g in (0, 3):
+        for mode in ("max", "fixed"):
+            v = Verifier(VerifyConfig(global_frames=g, global_prior=0.2, global_confidence=mode))
+            _stored(v, stored)
+            outs[g, mode] = v.step(query, _label(4, 9, 60.0), _belief(4, node=2, prob=0.6))
+    off = outs[0, "max"]  # without the global search: the best of the claim's chain neighbours, a wrong place
+    assert off.node_id in (1, 2, 3) and off.confidence == pytest.approx(0.6 * off.score)
+    for mode in ("max", "fixed"):
+        out = outs[3, mode]
+        assert out.node_id == 6 and out.matched_seq == 3 and out.submap_id == 1
+        assert out.score > 2 * off.score and out.confidence == pytest.approx(0.2 * out.score)
+    # also when the filter claims nothing; a node of the filter's top-k keeps its posterior ("max")
+    v = Verifier(VerifyConfig(global_frames=3, global_prior=0.2))
+    _stored(v, stored)
+    lost = v.step(query, _label(4, 9, 60.0), _belief(4))
+    assert lost.node_id == 6 and lost.matched_seq == 3 and lost.confidence == pytest.approx(0.2 * lost.score)
+    w = Verifier(VerifyConfig(global_frames=3, global_prior=0.2))
+    _stored(w, stored)
+    ranked = w.step(query, _label(4, 9, 60.0), _belief(4, node=2, topk=(2, 6), prob=0.6))  # 6: p = 0.3
+    assert ranked.node_id == 6 and ranked.confidence == pytest.approx(0.3 * ranked.score)
+
+
+def test_global_descriptor_search_is_the_brute_force_nearest_outside_the_exclusion_window() -> None:
+    from hiermap.verify.store import ScanStore
+
+    rng = np.random.default_rng(7)
+    cfg = VerifyConfig()
+    store = ScanStore(cfg)
+    desc = rng.uniform(0, 20, (300, cfg.descriptor_size)).astype(np.float32)
+    for i in range(300):
+        store.add(i, i // 10, 0.5 * i, desc[i], np.zeros((0, 2)))
+    q = rng.uniform(0, 20, cfg.descriptor_size).astype(np.float32)
+    d = ((desc[:201] - q) ** 2).sum(axis=1)  # travel <= 100 m: the first 201 frames
+    assert store.nearest_global(q, 100.0, 7) == [int(i) for i in np.argsort(d, kind="stable")[:7]]
+    assert store.nearest_global(q, -1.0, 7) == []
+    assert store.nearest_global(q, 1.0, 7) == [int(i) for i in np.argsort(d[:3], kind="stable")]
+    assert store.nearest_global(desc[42], 1e9, 1) == [42]

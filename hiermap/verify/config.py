@@ -42,3 +42,13 @@ class VerifyConfig(BaseModel):
     confidence: str = Field("score_x_prob", pattern="^(score|score_x_prob|score_x_conf)$",
                             description="verified confidence: ICP score, or times the filter's posterior "
                             "of the named node (prob) or its confidence")
+    global_frames: int = Field(0, ge=0, description="also register, on every frame, the G stored frames "
+                               "nearest in appearance across the whole store (outside the exclusion window), "
+                               "alongside the filter's candidates; the best registration names the node; "
+                               "0: off")
+    global_prior: float = Field(0.1, ge=0, le=1, description="posterior floor given to a candidate found "
+                                "by the global search (see global_confidence)")
+    global_confidence: str = Field("max", pattern="^(max|fixed)$",
+                                   description="max: score × max(filter posterior of the named node, "
+                                   "global_prior); fixed: score × posterior for the filter's candidates, "
+                                   "× global_prior for appearance-only ones")

@@ -59,8 +59,10 @@ class Verifier:
         desc = descriptor(frame, cfg.descriptor_size, cfg.descriptor_clip_m)
         pts = points(frame, cfg.max_stored_points, cfg.max_point_range_m)
         ver = Verification(seq=int(frame.seq))
-        if belief.relocalized and belief.node_id >= 0:
-            ver = self._verify(belief, label.travelled_m - cfg.exclusion_m, desc, pts)
+        max_travel_m = label.travelled_m - cfg.exclusion_m
+        claim = bool(belief.relocalized and belief.node_id >= 0)
+        if claim or cfg.global_frames > 0:
+            ver = self._verify(belief, claim, max_travel_m, desc, pts)
         self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts)
         self._node_submap.setdefault(int(label.node_id), int(label.submap_id))
         return ver
@@ -75,11 +77,10 @@ class Verifier:
                     out.append((int(np_.node_id), float(np_.prob)))
         return out
 
-    def _verify(self, belief: Belief, max_travel_m: float, desc: np.ndarray, pts: np.ndarray) -> Verification:
+    def _filter_candidates(self, belief: Belief, max_travel_m: float, desc: np.ndarray
+                           ) -> tuple[list[int], list[tuple[int, float]]]:
+        """Stored indices of the filter's claim and (node, filter posterior) of each."""
         cfg = self.cfg
-        src = pts
-        if len(src) > cfg.max_source_points:
-            src = src[np.round(np.linspace(0.0, len(src) - 1, cfg.max_source_points)).astype(np.int64)]
         idx: list[int] = []
         owner: list[tuple[int, float]] = []
         if cfg.candidates == "neighbours":  # the MAP node and the nodes before and after it
@@ -92,9 +93,47 @@ class Verifier:
                 for i in self.store.nearest_of_node(node, desc, max_travel_m, cfg.frames_per_node):
                     idx.append(i)
                     owner.append((node, prob))
+        return idx, owner
+
+    def _global_candidates(self, belief: Belief, max_travel_m: float, desc: np.ndarray, taken: list[int]
+                           ) -> tuple[list[int], list[tuple[int, float]]]:
+        """The `global_frames` stored frames nearest in appearance anywhere (not already in `taken`),
+        with (node, prior): the filter's posterior of that node (MAP or top-k; 0 if absent) floored at
+        `global_prior` ("max"), or `global_prior` ("fixed")."""
+        cfg = self.cfg
+        post: dict[int, float] = {int(t.node_id): float(t.prob) for t in belief.topk}
+        if belief.relocalized and belief.node_id >= 0:
+            post[int(belief.node_id)] = float(belief.prob)
+        seen = set(taken)
+        idx: list[int] = []
+        owner: list[tuple[int, float]] = []
+        for i in self.store.nearest_global(desc, max_travel_m, cfg.global_frames):
+            if i in seen:
+                continue
+            node = self.store.node_of(i)
+            prior = cfg.global_prior if cfg.global_confidence == "fixed" else max(post.get(node, 0.0),
+                                                                                  cfg.global_prior)
+            idx.append(i)
+            owner.append((node, prior))
+        return idx, owner
+
+    def _verify(self, belief: Belief, claim: bool, max_travel_m: float, desc: np.ndarray, pts: np.ndarray
+                ) -> Verification:
+        cfg = self.cfg
+        src = pts
+        if len(src) > cfg.max_source_points:
+            src = src[np.round(np.linspace(0.0, len(src) - 1, cfg.max_source_points)).astype(np.int64)]
+        idx, owner = self._filter_candidates(belief, max_travel_m, desc) if claim else ([], [])
+        if cfg.global_confidence == "max":
+            owner = [(n, max(p, cfg.global_prior) if cfg.global_frames > 0 else p) for n, p in owner]
+        if cfg.global_frames > 0:
+            gi, go = self._global_candidates(belief, max_travel_m, desc, idx)
+            idx, owner = idx + gi, owner + go
         reg = register_best(src, [self.store.points_of(i) for i in idx], cfg,
                             [self.store.normals_of(i) for i in idx]) if idx else None
         if reg is None:  # the named node has no usable stored frame outside the exclusion window
+            if not claim:
+                return Verification(seq=int(belief.seq))
             return Verification(seq=int(belief.seq), node_id=int(belief.node_id),
                                 submap_id=int(belief.submap_id))
         i = idx[reg.index]
@@ -104,7 +143,8 @@ class Verifier:
             conf *= prob
         elif cfg.confidence == "score_x_conf":
             conf *= float(belief.confidence)
-        submap = int(belief.submap_id) if node == belief.node_id else self._node_submap.get(node, NO_NODE)
+        submap = (int(belief.submap_id) if claim and node == belief.node_id
+                  else self._node_submap.get(node, NO_NODE))
         return Verification(seq=int(belief.seq), node_id=node, submap_id=submap,
                             matched_seq=self.store.seqs[i], T_matched_scan=reg.pose,
                             inlier_ratio=reg.inlier_ratio, rms_m=reg.rms_m,
