@@ -11,13 +11,14 @@ Galerkin, A_c = PᵀAP: the jumping coefficient c is then averaged exactly as th
 for (PᵀdiagcP), with no ad-hoc choice of how to average |∇f|² across an edge; coarse stencils are
 9-point. Restriction is Pᵀ (full weighting up to a factor 4 that Galerkin absorbs).
 
-The solver is conjugate gradients preconditioned by one V(1,1)-cycle: a forward Gauss–Seidel sweep
-before the coarse correction, a backward one after (pyamg's compiled kernel), so the preconditioner
-is symmetric; without pyamg, two damped-Jacobi sweeps each side (scipy only). The coarsest level
-(≤ `coarse_size` = 64 unknowns: small enough that LAPACK does not start threads on the shared
-machine, which a 256-unknown level did) is solved with a dense Cholesky factorization. The set-up is a few
-sparse products, with no algebraic coarsening, which is where pyamg's Ruge–Stüben set-up spent
-0.7 s at 512².
+The solver is conjugate gradients preconditioned by one V-cycle: forward Gauss–Seidel sweeps before
+the coarse correction, as many backward ones after (pyamg's compiled kernel), so the preconditioner
+is symmetric. One sweep each side on the finest level, two on the coarser ones (cheap there; 5 CG
+iterations instead of 6 at 512², tol 10⁻⁵). Without pyamg: two damped-Jacobi sweeps each side
+(scipy only). The coarsest level (≤ `coarse_size` = 64 unknowns: small enough that LAPACK starts
+no threads on the shared machine, which a 256-unknown level did) is solved by dense Cholesky.
+The set-up is a few sparse products, with no algebraic coarsening, which is where pyamg's
+Ruge–Stüben set-up spent 0.7 s at 512².
 """
 
 from __future__ import annotations
@@ -112,13 +113,13 @@ class GridMultigrid:
         if self.smoother == "gauss_seidel":
             from pyamg.relaxation.relaxation import gauss_seidel
 
-            gauss_seidel(A, x, b, sweep=sweep)
+            gauss_seidel(A, x, b, sweep=sweep, iterations=1 if lvl == 0 else 2)
         else:
             for _ in range(2):
                 x += (2.0 / 3.0) * self.dinv[lvl] * (b - A @ x)
 
     def vcycle(self, b: np.ndarray, lvl: int = 0) -> np.ndarray:
-        """One V(1,1)-cycle from x = 0: an approximation of A⁻¹b (symmetric in b)."""
+        """One V-cycle from x = 0: an approximation of A⁻¹b (a symmetric linear operator on b)."""
         if lvl == len(self.A) - 1:
             return cho_solve(self._coarse, b)
         A = self.A[lvl]
