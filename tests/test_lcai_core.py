@@ -204,7 +204,7 @@ def _real_edge_maps() -> dict[str, np.ndarray]:
 def test_gvf_multigrid_matches_direct_on_real_edge_maps() -> None:
     """The recordings' own images (jungle photo-like render, Monaco facade map, ACES scan render):
     |∇f|² jumps by orders of magnitude between edges and flat ground. A 200 × 170 window of each
-    (SuperLU on the full 1261² Monaco map would take ~20 s; `hiermap bench lcai` times the full size)."""
+    (SuperLU on the full 1261² Monaco map takes ~40 s; docs/lcai.md lists the full-size figures)."""
     for name, f in _real_edge_maps().items():
         h, w = f.shape
         win = f[h // 2 - 100 : h // 2 + 100, w // 2 - 85 : w // 2 + 85]
@@ -215,6 +215,18 @@ def test_gvf_multigrid_matches_direct_on_real_edge_maps() -> None:
         gmg = gvf_sparse(win, 0.2, "gmg")
         assert _rel_residual(win, gmg) <= 1e-5, name
         assert np.abs(gmg - direct).max() < 1e-3 * np.abs(direct).max(), name
+
+
+def test_bench_gvf_rows_time_every_solver_against_splu() -> None:
+    from hiermap.lcai.bench import bench_gvf
+
+    rows = bench_gvf((48,), explicit_iterations=20, repeat=1)
+    by = {r["solver"]: r for r in rows}
+    assert set(by) == {"sparse-gmg", "sparse-amg", "sparse-splu", "explicit-20"}
+    assert all(r["cpu_s"] >= 0 and r["size"] == "48x48" for r in rows)
+    assert by["sparse-splu"]["dv_rel_ppm"] == 0.0
+    assert by["sparse-gmg"]["dv_rel_ppm"] < 1e3 and by["sparse-amg"]["dv_rel_ppm"] < 1e3
+    assert by["explicit-20"]["dv_rel_ppm"] > 1e4  # 20 explicit steps are far from the steady state
 
 
 def test_gvf_bad_input_names_the_field() -> None:
