@@ -140,8 +140,8 @@ def test_a_different_place_scores_low() -> None:
     assert other.inlier_ratio < 0.6 < right.inlier_ratio
 
 
-def test_unrelocalized_belief_verifies_nothing() -> None:
-    v = Verifier(VerifyConfig())
+def test_unrelocalized_belief_verifies_nothing_without_the_global_search() -> None:
+    v = Verifier(VerifyConfig(global_frames=0))
     _stored(v, [(_frame(0, _world(1), POSE_A), 0, 0.0)])
     out = v.step(_frame(1, _world(1), POSE_A), _label(1, 7, 50.0), _belief(1))
     assert (out.node_id, out.matched_seq, out.score, out.confidence) == (NO_NODE, -1, 0.0, 0.0)
@@ -161,9 +161,9 @@ def test_topk_reranks_to_the_node_that_registers() -> None:
     stored = [(_frame(0, _world(1), POSE_A), 0, 0.0), (_frame(1, _world(3), POSE_A), 1, 5.0)]
     query = _frame(2, _world(1), POSE_A + np.array([0.2, -0.1, 0.1]))
     belief = _belief(2, node=1, topk=(1, 0))  # the filter's MAP node (1) is the wrong place
-    by_map = Verifier(VerifyConfig(candidates="map"))
+    by_map = Verifier(VerifyConfig(candidates="map", global_frames=0))
     _stored(by_map, stored)
-    by_topk = Verifier(VerifyConfig(candidates="topk"))
+    by_topk = Verifier(VerifyConfig(candidates="topk", global_frames=0))
     _stored(by_topk, stored)
     a = by_map.step(query, _label(2, 7, 50.0), belief)
     b = by_topk.step(query, _label(2, 7, 50.0), belief)
@@ -174,7 +174,7 @@ def test_topk_reranks_to_the_node_that_registers() -> None:
 def test_confidence_combines_with_the_filter_posterior() -> None:
     outs = {}
     for mode in ("score", "score_x_prob", "score_x_conf"):
-        v = Verifier(VerifyConfig(confidence=mode))  # type: ignore[arg-type]
+        v = Verifier(VerifyConfig(confidence=mode, global_frames=0))  # type: ignore[arg-type]
         _stored(v, [(_frame(0, _world(1), POSE_A), 0, 0.0)])
         outs[mode] = v.step(_frame(1, _world(1), POSE_A), _label(1, 7, 50.0), _belief(1, node=0, prob=0.4))
     s = outs["score"].score
@@ -224,18 +224,24 @@ def test_deterministic() -> None:
 
 def test_pipeline_runs_verify_after_the_filter_and_can_switch_it_off() -> None:
     frames = loop_frames(n_laps=2, n_beams=91, seed=3, length_m=40, width_m=24)
-    mapper = HierMapper(PipelineConfig())
-    manual = Verifier(VerifyConfig())
-    for f in frames:
-        o = mapper.step(f)
-        want = manual.step(f, o.label, o.belief)
-        assert o.verification is not None
-        assert (o.verification.node_id, o.verification.matched_seq, o.verification.score) == \
-            (want.node_id, want.matched_seq, want.score)
-        if o.belief.relocalized:  # the MAP node or one of its chain neighbours (candidates="neighbours")
-            assert abs(o.verification.node_id - o.belief.node_id) <= 1
-        else:
-            assert o.verification.node_id == NO_NODE
+    for g in (5, 0):  # default (with the global search) and claim-only
+        mapper = HierMapper(PipelineConfig.model_validate({"verify": {"global_frames": g}}))
+        manual = Verifier(VerifyConfig(global_frames=g))
+        n_found = 0
+        for f in frames:
+            o = mapper.step(f)
+            want = manual.step(f, o.label, o.belief)
+            assert o.verification is not None
+            assert (o.verification.node_id, o.verification.matched_seq, o.verification.score) == \
+                (want.node_id, want.matched_seq, want.score)
+            n_found += int(o.verification.matched_seq >= 0 and not o.belief.relocalized)
+            if g:
+                continue
+            if o.belief.relocalized:  # the MAP node or one of its chain neighbours (candidates="neighbours")
+                assert abs(o.verification.node_id - o.belief.node_id) <= 1
+            else:
+                assert o.verification.node_id == NO_NODE
+        assert (n_found > 0) == (g > 0)  # the global search also verifies unrelocalized frames
     off = run_batch(frames[:50], PipelineConfig.model_validate({"verify": {"enabled": False}}))
     assert all(o.verification is None for o in off)
 
@@ -306,11 +312,11 @@ def test_neighbours_mode_corrects_a_claim_one_node_off_but_never_jumps_far() -> 
     stored = [(_frame(0, _world(3), POSE_A), 0, 0.0), (_frame(1, _world(1), POSE_A), 1, 2.0),
               (_frame(2, _world(5), POSE_A), 2, 4.0), (_frame(3, _world(1), POSE_A), 6, 12.0)]
     query = _frame(4, _world(1), POSE_A + np.array([0.2, -0.1, 0.1]))
-    v = Verifier(VerifyConfig(candidates="neighbours"))
+    v = Verifier(VerifyConfig(candidates="neighbours", global_frames=0))
     _stored(v, stored)
     out = v.step(query, _label(4, 9, 60.0), _belief(4, node=2))  # the filter is one node off
     assert out.node_id == 1 and out.matched_seq == 1
-    w = Verifier(VerifyConfig(candidates="neighbours"))
+    w = Verifier(VerifyConfig(candidates="neighbours", global_frames=0))
     _stored(w, stored)
     far = w.step(query, _label(4, 9, 60.0), _belief(4, node=4))  # node 6 matches but is not a neighbour
     assert far.node_id == 4 and far.matched_seq == -1 and far.score == 0.0

@@ -2,7 +2,8 @@
 
 The stage checks the Bayes filter's claim (§3.5 names a mapped node) by registering the current
 scan to stored scans of the named node with 2D point-to-point ICP (`hiermap.peers.icp`), the way
-practical 2D loop closing verifies a place-recognition candidate. Every field has a default that
+practical 2D loop closing verifies a place-recognition candidate, and (global search) to the stored
+scans nearest in appearance anywhere, so a wrong claim can be corrected. Every field has a default that
 runs with no file; the defaults were chosen by measurement on all bundled logs (docs/evaluation.md).
 """
 
@@ -42,11 +43,11 @@ class VerifyConfig(BaseModel):
     confidence: str = Field("score_x_prob", pattern="^(score|score_x_prob|score_x_conf)$",
                             description="verified confidence: ICP score, or times the filter's posterior "
                             "of the named node (prob) or its confidence")
-    global_frames: int = Field(0, ge=0, description="also register, on every frame, the G stored frames "
+    global_frames: int = Field(5, ge=0, description="also register, on every frame, the G stored frames "
                                "nearest in appearance across the whole store (outside the exclusion window), "
                                "alongside the filter's candidates; the best registration names the node; "
                                "0: off")
-    global_prior: float = Field(0.1, ge=0, le=1, description="posterior floor given to a candidate found "
+    global_prior: float = Field(0.7, ge=0, le=1, description="posterior floor given to a candidate found "
                                 "by the global search (see global_confidence)")
     global_confidence: str = Field("max", pattern="^(max|fixed)$",
                                    description="max: score × max(filter posterior of the named node, "

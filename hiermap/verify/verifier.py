@@ -8,11 +8,14 @@ the filter on every frame, in seq order:
    appearance (sorted-range quantiles, `store.descriptor`) among the MAP node and its two
    neighbours in the node chain (`candidates="neighbours"`, default: the filter is often one node
    off), or, per node, of the MAP node (`"map"`) or of each of the belief's top-k nodes (`"topk"`),
-   always only frames whose travel lies more than `exclusion_m` behind the current frame. They are
-   registered to the current scan (`register.register_best`, ICP); the best registration names the
-   verified node and frame;
-2. the verified confidence is the ICP score × a corridor factor, optionally times the filter's
-   posterior (`confidence`);
+   always only frames whose travel lies more than `exclusion_m` behind the current frame; on every
+   frame (relocalized or not) also the `global_frames` stored frames nearest in appearance across the
+   whole store (`ScanStore.nearest_global`), so a wrong MAP node can be recovered. They are
+   registered to the current scan together (`register.register_best`, ICP); the best registration
+   names the verified node and frame;
+2. the verified confidence is the ICP score × a corridor factor, optionally times the prior of the
+   named node (`confidence`): the filter's posterior, floored at `global_prior` when the global
+   search is on (`global_confidence`);
 3. the current frame is stored under its own node (`label.node_id`) for later frames.
 
 Bad input (duplicate/out-of-order seq, label/belief seq differing from the frame's) raises
