@@ -366,3 +366,10 @@ def test_global_descriptor_search_is_the_brute_force_nearest_outside_the_exclusi
     assert store.nearest_global(q, -1.0, 7) == []
     assert store.nearest_global(q, 1.0, 7) == [int(i) for i in np.argsort(d[:3], kind="stable")]
     assert store.nearest_global(desc[42], 1e9, 1) == [42]
+
+
+def test_global_search_timing_runs_on_a_small_store() -> None:
+    from hiermap.verify.bench import global_search_ms
+
+    med, p99 = global_search_ms(n_frames=2000, n_queries=5)
+    assert 0.0 < med <= p99

@@ -1,5 +1,6 @@
 """Cost of the verification stage per frame on a real frame sequence (`hiermap bench verify`).
 
+`global_search_ms(n_frames)` times the global descriptor search alone at map scale.
 `verify_costs(frames, cfg)` runs the pipeline's first three stages over the frames once, then times
 `Verifier.step` alone on every frame (wall clock and this process's CPU time), so the figures are
 the verification cost the pipeline adds, independent of the filter's. Rebuild frames are included
@@ -61,3 +62,26 @@ def verify_costs(frames: Sequence[Frame], cfg: object | None = None,
     w, c = np.asarray(wall or [0.0]), np.asarray(cpu or [0.0])
     return VerifyCost(len(inputs), n_ver, float(np.median(w)), float(np.percentile(w, 99)),
                       float(np.median(c)), float(np.percentile(c, 99)), float(c.mean()))
+
+
+def global_search_ms(n_frames: int = 100_000, n_queries: int = 50, k: int = 5, seed: int = 0
+                     ) -> tuple[float, float]:
+    """(median, p99) ms of `ScanStore.nearest_global` over a store of n_frames seeded random
+    descriptors (the search is independent of the points, so none are stored), k nearest, no frame
+    excluded but the last 1 %: the descriptor search's cost at map scale."""
+    from hiermap.verify.config import VerifyConfig
+    from hiermap.verify.store import ScanStore
+
+    cfg = VerifyConfig()
+    rng = np.random.default_rng(seed)
+    desc = rng.uniform(0.0, cfg.descriptor_clip_m, (n_frames, cfg.descriptor_size)).astype(np.float32)
+    store = ScanStore(cfg)
+    empty = np.zeros((0, 2))
+    for i in range(n_frames):
+        store.add(i, i // 10, 0.1 * i, desc[i], empty)
+    ms = []
+    for q in range(n_queries):
+        t0 = time.perf_counter()
+        store.nearest_global(desc[q] + 0.1, 0.099 * n_frames, k)
+        ms.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(ms)), float(np.percentile(ms, 99))
