@@ -34,6 +34,9 @@ SERVICES: dict[str, tuple[str, str, str | None]] = {
 # Services off the frame → belief path yield the CPU to it (2 shared cores): lower priority; verify
 # (~2-5 ms of ICP per frame, more than the whole frame → belief path) the most.
 DEFAULT_NICE = {"recorder": 5, "lcai": 5, "uav": 5, "verify": 10}
+# Linux SCHED_IDLE: runs only on CPU time nothing else wants (a nice level still takes a weighted share
+# from the frame -> belief path: Intel at --rate max 680 -> 425 frames/s with verify at nice 10)
+IDLE_SCHED = ("verify",)
 PIPELINE = ("segmentation", "eigenspace", "bayes", "verify", "lcai", "recorder")  # started before ingest
 
 
@@ -65,6 +68,8 @@ def run_service(name: str, **overrides: Any) -> None:
     nice = settings.nice if settings.nice is not None else DEFAULT_NICE.get(name, 0)
     if nice:
         os.nice(nice)
+    if name in IDLE_SCHED and settings.nice is None and hasattr(os, "SCHED_IDLE"):
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))  # threads started later inherit it
     stage = stage_cls(settings, keys)
     runtime = StageRuntime(stage, settings, keys)
     runtime.install_signal_handlers()

@@ -8,7 +8,7 @@ outputs equal the offline pipeline's `StepOutput.verification`.
 
 Off the hot path: bayes publishes beliefs at full rate and the ingest's credit window counts
 beliefs only, so a slower verifier lags behind (it queues in its inbox, processes strictly in seq
-order) instead of slowing the frame → belief path; it runs at nice 10 by default. Its inbox is
+order) instead of slowing the frame → belief path; it runs at nice 10 in SCHED_IDLE by default. Its inbox is
 larger than the other stages' (`VerifySettings.queue_size`, 300,000 input samples = 100,000 frames
 of backlog, about 100-300 MB at worst): a full inbox back-pressures zenoh, which would throttle the
 whole pipeline to the verifier's pace. A frame the
