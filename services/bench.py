@@ -120,6 +120,8 @@ def run_bench(
     thr = distributed(recording, ["--rate", "max"] + (["--limit", str(limit)] if limit else []))
     lat = distributed(recording, ["--hz", str(hz), "--limit", str(latency_frames)])
     ratio = thr["fps"] / off["fps"] if off["fps"] else 0.0
+    # the frame -> belief path against the offline filter without its verify stage (like for like)
+    ratio_hot = thr["fps"] / off_hot["fps"] if off_hot["fps"] else 0.0
     result = {
         "recording": recording,
         "offline": off,
@@ -127,6 +129,7 @@ def run_bench(
         "throughput": thr,
         "latency": lat,
         "ratio": ratio,
+        "ratio_without_verify": ratio_hot,
         "hz": hz,
         "bench_s": time.monotonic() - t0,
     }
@@ -151,7 +154,8 @@ def run_bench(
         TARGETS["throughput_fps"],
         True,
     )
-    row("distributed / offline throughput", ratio, TARGETS["ratio"], True, "{:.2f}")
+    row("distributed frame → belief / offline (with verify)", ratio, TARGETS["ratio"], True, "{:.2f}")
+    row("distributed frame → belief / offline without verify", ratio_hot, TARGETS["ratio"], True, "{:.2f}")
     row(
         f"latency p50 ms at {hz:g} Hz ({lat['latency_count']} frames)",
         lat["latency_p50_ms"],

@@ -466,6 +466,9 @@ def test_bench_pipeline_smoke() -> None:
     )
     assert 0 < out["latency"]["latency_p50_ms"] <= out["latency"]["latency_p99_ms"]
     assert out["offline_without_verify"]["frames"] == 60
+    assert out["ratio_without_verify"] == pytest.approx(
+        out["throughput"]["fps"] / out["offline_without_verify"]["fps"]
+    )
     for run in ("throughput", "latency"):  # the verify stage, measured apart from the hot path
         ver = out[run]["verify"]
         assert ver["fps"] > 0 and ver["tail_s"] >= 0 and ver["max_lag_frames"] >= 0
