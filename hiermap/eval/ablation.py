@@ -11,8 +11,9 @@ default study (`DEFAULT_VARIANTS`):
 * wavelet+heading vs heading-only segmentation (heading-only: `segmentation.appearance_threshold_m`
   set to 1e9, so δ_app never fires);
 * geometric verification (`hiermap.verify`, not in the thesis) off (the filter alone, thesis-pure),
-  on the MAP node only, on the MAP node and its chain neighbours (default) and re-ranking the
-  filter's top-k nodes.
+  on the MAP node only, on the MAP node and its chain neighbours and re-ranking the filter's top-k
+  nodes (each with the default global appearance search), and the claim only (`verify=claim`: no
+  global search).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ DEFAULT_VARIANTS: dict[str, dict[str, Any]] = {
     "verify=map": {"verify.candidates": "map", "verify.frames_per_node": 3},
     "verify=neighbours": {"verify.candidates": "neighbours"},
     "verify=topk": {"verify.candidates": "topk", "verify.frames_per_node": 3},
+    "verify=claim": {"verify.global_frames": 0},  # only the filter's claim, no global appearance search
 }
 
 
