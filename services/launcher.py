@@ -313,6 +313,19 @@ class System:
             with self.observer.cond:
                 self.observer.cond.wait(0.05)
 
+    def wait_recorded(self, counts: dict[str, int], vehicle: str = "ugv1", deadline_s: float = 120.0) -> None:
+        """Until the vehicle's ingest is done and its recorder holds at least `counts[stream]` messages
+        per stream ("label", "eigen/frame", ...)."""
+        obs = self.observer
+
+        def complete() -> bool:
+            if obs.counter(f"{vehicle}/ingest", "done", 0) != 1:
+                return False
+            return all(obs.counter(f"{vehicle}/recorder", f"n_{s.replace('/', '_')}", 0) >= n
+                       for s, n in counts.items())
+
+        obs.wait_for(complete, deadline_s, "ingest done and every output recorded", self.group.check)
+
     def restart(self, name: str, deadline_s: float = 60.0) -> Child:
         """Start a killed service again with the same arguments and wait for its liveliness."""
         vehicle, service = name.split("/", 1)

@@ -20,7 +20,7 @@ import pytest
 from schemas.recording import RecordingWriter, read_frames, read_messages
 from services.catalog import PIPELINE
 from services.compare import diff_outputs, recorded_messages
-from services.launcher import System, start_system
+from services.launcher import start_system
 from services.observe import collect_status
 
 pytestmark = pytest.mark.zenoh
@@ -45,20 +45,6 @@ def write_bad_recording(path: Path) -> None:
             w.write_frame(dataclasses.replace(frame, seq=seq, stamp_s=100.0 + 0.1 * seq))
 
 
-def wait_recorded(system: System, ref: dict, vehicle: str = "ugv1", deadline_s: float = 90.0) -> None:
-    obs = system.observer
-
-    def complete() -> bool:
-        if obs.counter(f"{vehicle}/ingest", "done", 0) != 1:
-            return False
-        return all(
-            obs.counter(f"{vehicle}/recorder", f"n_{s.replace('/', '_')}", 0) >= len(msgs)
-            for s, msgs in ref.items()
-        )
-
-    obs.wait_for(complete, deadline_s, "ingest done and every output recorded", system.group.check)
-
-
 def test_more_consecutive_rejections_than_the_window_replay_to_completion(
     tmp_path, offline_reference
 ) -> None:
@@ -72,7 +58,7 @@ def test_more_consecutive_rejections_than_the_window_replay_to_completion(
     with start_system(["ugv1"], log_dir=tmp_path / "logs", extra=extra) as system:
         # the default window (256) and --rate max: the ingest runs into the window inside the bad run
         system.start_service("ingest", "ugv1", ["--replay", str(rec), "--wait-for", ",".join(PIPELINE)])
-        wait_recorded(system, ref)
+        system.wait_recorded({k: len(v) for k, v in ref.items()}, deadline_s=90.0)
         diag = {k: e["diag"] for k, e in collect_status(system.session, "hiermap").items() if e["diag"]}
     ingest, seg = diag["ugv1/ingest"], diag["ugv1/segmentation"]
     assert ingest.counters["published_frames"] == n and ingest.counters["skipped_frames"] == N_BAD

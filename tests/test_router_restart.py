@@ -25,21 +25,6 @@ REC = str(Path(__file__).resolve().parents[1] / "recordings" / "aces.mcap")
 SERVICES = (*PIPELINE, "ingest")
 
 
-def wait_recorded(system: System, ref: dict, vehicle: str = "ugv1", deadline_s: float = 120.0) -> None:
-    """Until the ingest is done and the recorder holds as many messages per stream as offline."""
-    obs = system.observer
-
-    def complete() -> bool:
-        if obs.counter(f"{vehicle}/ingest", "done", 0) != 1:
-            return False
-        return all(
-            obs.counter(f"{vehicle}/recorder", f"n_{s.replace('/', '_')}", 0) >= len(msgs)
-            for s, msgs in ref.items()
-        )
-
-    obs.wait_for(complete, deadline_s, "ingest done and every output recorded", system.group.check)
-
-
 def restart_router(system: System, deadline_s: float = 30.0) -> None:
     """SIGKILL the router, start a new one on the same endpoint (first in the group: stopped last)."""
     group = system.group
@@ -89,7 +74,7 @@ def test_router_kill_minus_9_and_restart_mid_replay_equals_offline(
                 f"{exc}: {not_reconnected()} did not report a reconnect; logs: {tails}"
             ) from None
         print(f"every service reconnected {time.monotonic() - t_back:.2f} s after the new router listened")
-        wait_recorded(system, ref)
+        system.wait_recorded({k: len(v) for k, v in ref.items()}, deadline_s=120.0)
         status = collect_status(system.session, "hiermap")  # fresh counters, not the last periodic ones
         diags = {n: status[f"ugv1/{n}"]["diag"].counters for n in SERVICES}
         assert obs.belief_seq["ugv1"] == limit - 1
