@@ -27,7 +27,7 @@ from pydantic_core import from_json, to_json
 from schemas.base import WireMessage
 from schemas.checks import check_arrays, check_scalar
 from schemas.errors import DecodeError, MessageError
-from schemas.fields import Arr
+from schemas.fields import DEFAULT_MAX_STR, NAME_RE, Arr
 from schemas.messages import BY_SCHEMA_ID
 
 MAGIC = b"HMW1"
@@ -140,12 +140,42 @@ def decode_any(data: bytes, encoding: str | None = None) -> WireMessage:
     return _build(BY_SCHEMA_ID[schema_id], header, data, pos)
 
 
-_BlobTable = tuple[dict[str, Any], dict[str, tuple[str, int, Any]], frozenset[str]]
+_Plan = tuple[str, Any, int, Any, Any, Any]  # name, spec, fast kind, ge, le, extra (see _scalar_plan)
+_BlobTable = tuple[dict[str, Any], dict[str, tuple[str, int, Any]], frozenset[str], tuple[_Plan, ...]]
 _BLOBS: dict[type, _BlobTable] = {}
+_FAST_FLOAT, _FAST_INT, _FAST_BOOL, _FAST_CHOICE, _FAST_STR, _SLOW = range(6)
+_INF = float("inf")
+_I64 = 2**63
+
+
+def _scalar_plan(sc: Any) -> _Plan:
+    """How `_build` checks one scalar field: a fast kind whose inline test accepts exactly the values
+    `check_scalar` accepts unchanged (anything else goes to `check_scalar`, which decides and raises
+    its own error), so the validation and the decoded values are the same, only cheaper."""
+    k = sc.kind
+    if k == "float":
+        return sc.name, sc, _FAST_FLOAT, sc.ge, sc.le, None
+    if k == "int":
+        return sc.name, sc, _FAST_INT, sc.ge, sc.le, None
+    if k == "bool":
+        return sc.name, sc, _FAST_BOOL, None, None, None
+    if k in ("str", "lit"):
+        limit = sc.max_len or DEFAULT_MAX_STR
+        if sc.choices is not None:
+            ok = frozenset(c for c in sc.choices if len(c) <= limit and _name_ok(sc, c))
+            return sc.name, sc, _FAST_CHOICE, None, None, ok
+        return sc.name, sc, _FAST_STR, None, None, limit
+    return sc.name, sc, _SLOW, None, None, None
+
+
+def _name_ok(sc: Any, v: str) -> bool:
+    rule = sc.name_rule
+    return rule is None or (v == "" and rule.allow_empty) or NAME_RE.match(v) is not None
 
 
 def _blob_table(cls: type[WireMessage]) -> _BlobTable:
-    """Per class: field-order template, payload entries name -> (dtype str, ndim, spec), scalar names."""
+    """Per class: field-order template, payload entries name -> (dtype str, ndim, spec), scalar names,
+    scalar check plan."""
     table = _BLOBS.get(cls)
     if table is None:
         spec = cls._spec
@@ -153,25 +183,37 @@ def _blob_table(cls: type[WireMessage]) -> _BlobTable:
         blobs.update({n: (a.np_dtype.str, len(a.shape), a) for n, a in spec.arrays})
         blobs.update({sc.name: ("|u1", 1, sc) for sc in spec.scalars if sc.kind == "bytes"})
         scalars = frozenset(sc.name for sc in spec.scalars if sc.kind != "bytes")
-        table = _BLOBS[cls] = (dict.fromkeys(cls.model_fields), blobs, scalars)
+        plan = tuple(_scalar_plan(sc) for sc in spec.scalars if sc.kind != "bytes")
+        table = _BLOBS[cls] = (dict.fromkeys(cls.model_fields), blobs, scalars, plan)
     return table
 
 
 def _build(cls: type[M], header: dict[str, Any], data: bytes, pos: int) -> M:
     owner = cls.__name__
     spec = cls._spec
-    template, blobs, scalar_names = _blob_table(cls)
+    template, blobs, scalar_names, plan = _blob_table(cls)
     fields = header["f"]
     if not fields.keys() <= scalar_names:
         extra = sorted(str(k)[:40] for k in fields.keys() - scalar_names)
         raise DecodeError(f"{owner}: unknown scalar field {extra[0]!r} in the header")
     values = dict(template)
-    for sc in spec.scalars:
-        if sc.kind == "bytes":
-            continue
-        name = sc.name
+    for name, sc, fast, ge, le, extra_rule in plan:
         if name in fields:
-            values[name] = check_scalar(owner, sc, fields[name], DecodeError)
+            v = fields[name]
+            t = type(v)
+            if fast == _FAST_FLOAT:
+                ok = t is float and -_INF < v < _INF and (ge is None or v >= ge) and (le is None or v <= le)
+            elif fast == _FAST_INT:
+                ok = t is int and -_I64 <= v < _I64 and (ge is None or v >= ge) and (le is None or v <= le)
+            elif fast == _FAST_BOOL:
+                ok = t is bool
+            elif fast == _FAST_CHOICE:
+                ok = t is str and v in extra_rule
+            elif fast == _FAST_STR:
+                ok = t is str and len(v) <= extra_rule and _name_ok(sc, v)
+            else:
+                ok = False
+            values[name] = v if ok else check_scalar(owner, sc, v, DecodeError)
         elif sc.required:
             raise DecodeError(f"{owner}.{name}: required field is missing")
         else:

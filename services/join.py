@@ -38,6 +38,7 @@ class SeqJoiner:
         self.max_pending = max_pending
         self.pending: dict[int, Parts] = {}
         self.prevs: dict[int, dict[str, int | None]] = {}
+        self._held: dict[str, int] = {}  # per stream: pending seqs holding a part of it (`_skipped`)
         self.chain: dict[str, int] = {}  # per required stream: last seq consumed (released or skipped)
         self.last_seq: int | None = None  # last released seq
         self.duplicates = 0
@@ -60,6 +61,7 @@ class SeqJoiner:
                 "raise max_pending or check that every upstream stage is running"
             )
         parts[stream] = msg
+        self._held[stream] = self._held.get(stream, 0) + 1
         self.prevs.setdefault(seq, {})[stream] = prev
         return True
 
@@ -75,6 +77,9 @@ class SeqJoiner:
         missing = [r for r in self.required if r not in parts]
         if not missing:
             return False
+        held = self._held
+        if not any(held.get(r) for r in missing):
+            return False  # no pending seq has a part of a missing stream: none can jump over `seq`
         for later, prevs in self.prevs.items():
             if later > seq:
                 for r in missing:
@@ -86,6 +91,9 @@ class SeqJoiner:
     def _consume(self, seq: int) -> Parts:
         parts = self.pending.pop(seq)
         self.prevs.pop(seq, None)
+        held = self._held
+        for stream in parts:
+            held[stream] -= 1
         for r in self.required:
             if r in parts:
                 self.chain[r] = seq
