@@ -399,6 +399,15 @@ def test_up_crossloc_pairs_are_validated() -> None:
             parse_crossloc(bad, ["ugv1", "ugv2"])
 
 
+def test_up_cli_crossloc_option_rejects_a_bad_pair_before_starting_anything() -> None:
+    rec = str(Path(__file__).resolve().parents[1] / "recordings" / "fleet.mcap")
+    argv = ["up", "--replay", rec, "--vehicles", "ugv1,ugv2", "--crossloc", "ugv3:ugv1"]
+    res = subprocess.run([sys.executable, "-m", "services.cli", *argv], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert "--crossloc 'ugv3:ugv1': give VEHICLE:PEER" in res.stderr and "Traceback" not in res.stderr
+
+
 UP = """
 import json, sys
 from services.up import run_up
