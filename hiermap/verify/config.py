@@ -21,8 +21,9 @@ class VerifyConfig(BaseModel):
                             description="map: verify the filter's MAP node; neighbours: the MAP node and "
                             "its two neighbours in the node chain; topk: re-rank its top-k nodes")
     top_k: int = Field(3, ge=1, description="nodes of the belief's top-k re-ranked when candidates=topk")
-    frames_per_node: int = Field(5, ge=1, description="stored frames tried, nearest in appearance: per node "
-                                 "(map, topk) or in all (neighbours)")
+    frames_per_node: int = Field(8, ge=1, description="stored frames tried, nearest in appearance: per node "
+                                 "(map, topk) or in all (neighbours); 8 measured best with the global search "
+                                 "(docs/method-impl.md §5)")
     exclusion_m: float = Field(10.0, ge=0, description="stored frames less than this travel back are skipped")
     descriptor_size: int = Field(32, ge=4, description="quantiles of the sorted ranges used to pick frames")
     descriptor_clip_m: float = Field(20.0, gt=0, description="ranges clipped here in the descriptor")
