@@ -175,3 +175,14 @@ def test_filter_map_costs_runs_on_a_small_map() -> None:
     rows = filter_map_costs((20, 40), n_measure=30)
     assert [(n, k) for n, k, _ in rows] == [(20, 100), (40, 200)]
     assert all(c.n == 30 and 0.0 < c.median_ms <= c.p99_ms for _, _, c in rows)
+
+
+def test_rank_nodes_orders_by_posterior_breaks_ties_by_node_id_and_sums_the_chain_mass() -> None:
+    from hiermap.bayes.ranking import rank_nodes
+
+    p = np.array([0.1, 0.2, 0.3, 0.3, 0.1])  # T^0, nodes 0..3; nodes 1 and 2 tie
+    best, topk, mass = rank_nodes(p, top_k=3)
+    assert best == 1 and [t.node_id for t in topk] == [1, 2, 0]
+    assert mass == pytest.approx(0.2 + 0.3 + 0.3)  # nodes 0, 1, 2
+    best, topk, mass = rank_nodes(np.array([0.5, 0.5]), top_k=5)  # one node: k clipped to n
+    assert (best, len(topk), mass) == (0, 1, 0.5)

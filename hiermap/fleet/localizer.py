@@ -31,12 +31,13 @@ import numpy as np
 from hiermap.alignment import AlignmentConfig
 from hiermap.bayes.hypotheses import HypothesisParams, HypothesisTracker
 from hiermap.bayes.motion import banded_node_prediction
+from hiermap.bayes.ranking import rank_nodes
 from hiermap.eigenspace import Eigenspace, EigenspaceConfig
 from hiermap.errors import InputError
 from hiermap.fleet.config import CrossLocConfig
 from hiermap.fleet.foreign import ForeignMap
 from hiermap.segmentation import FrameRejected
-from hiermap.types import NO_NODE, Belief, EigenModel, Frame, Label, LoopEvent, NodeProb
+from hiermap.types import NO_NODE, Belief, EigenModel, Frame, Label, LoopEvent
 
 TINY = 1e-300
 
@@ -128,13 +129,8 @@ class CrossVehicleLocalizer:
         n = p.shape[0] - 1
         best, best_sub, conf, topk = NO_NODE, NO_NODE, 0.0, ()
         if n > 0:
-            k = min(cfg.top_k, n)
-            part = np.argpartition(-p[1:], k - 1)[:k] if n > k else np.arange(n)
-            order = part[np.lexsort((part, -p[1 + part]))]
-            topk = tuple(NodeProb(int(i), float(p[1 + i])) for i in order)
-            best = int(order[0])
+            best, topk, conf = rank_nodes(p, cfg.top_k)
             best_sub = self.foreign.submap_of(best)
-            conf = float(p[1 + max(0, best - 1): 1 + min(n, best + 2)].sum())
         relocalized = n > 0 and conf >= cfg.relocalize_min_mass
         state, hnode, events = self._hyp.step(int(label.seq), label.node_id, best, best_sub, conf, step_m)
         if cfg.support_scale_m > 0:
