@@ -208,9 +208,9 @@ def test_health_gating_order_restart_and_completion(tmp_path: Path) -> None:
     server = _proc(
         "server",
         """
-        import pathlib, time
+        import pathlib, signal
         pathlib.Path('ready').write_text('1')
-        time.sleep(600)
+        signal.pause()  # serve until the supervisor stops it
     """,
         tmp_path,
         restart="unless-stopped",
@@ -241,7 +241,7 @@ def test_health_gating_order_restart_and_completion(tmp_path: Path) -> None:
 
 
 def test_failure_names_the_service_and_its_log(tmp_path: Path) -> None:
-    long = _proc("long", "import time; time.sleep(600)", tmp_path)
+    long = _proc("long", "import signal; signal.pause()", tmp_path)  # runs until stopped
     bad = _proc("bad", "import sys; print('cannot open the recording'); sys.exit(4)", tmp_path)
     sup = Supervisor([long, bad], tmp_path / "logs", timeout_s=30, exit_code_from=None)
     result = sup.run(complete=lambda: False)
@@ -256,7 +256,7 @@ def test_restart_budget_and_deadline(tmp_path: Path) -> None:
         complete=lambda: False
     )
     assert not result.ok and result.restarts["crash"] == 2 and "exited with code 1" in result.message
-    stuck = _proc("stuck", "import time; time.sleep(600)", tmp_path)
+    stuck = _proc("stuck", "import signal; signal.pause()", tmp_path)  # never completes
     waiting = _proc("waiting", "pass", tmp_path, depends_on={"stuck": "service_completed_successfully"})
     sup = Supervisor([stuck, waiting], tmp_path / "logs2", timeout_s=1.5, exit_code_from="waiting")
     result = sup.run()

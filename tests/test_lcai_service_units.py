@@ -6,8 +6,8 @@ when triggers arrive relative to the running job (waits are conditions with dead
 
 from __future__ import annotations
 
+import queue
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -15,19 +15,14 @@ import pytest
 from services.lcai_worker import Coalescer, Job, JobResult, LcaiWorker, Trigger, run_job
 
 
-def wait_for(cond, deadline_s: float = 10.0) -> None:
-    end = time.monotonic() + deadline_s
-    while not cond():
-        assert time.monotonic() < end, "condition not met before the deadline"
-        time.sleep(0.005)  # polling a condition with a deadline, not synchronizing by time
-
-
 def test_triggers_while_busy_coalesce_into_one_run_with_the_latest_state() -> None:
     started: list[Trigger] = []
+    running: queue.Queue[Trigger] = queue.Queue()
     release = threading.Event()
 
     def run(job: Job) -> JobResult:
         started.append(job.trigger)
+        running.put(job.trigger)
         assert release.wait(10)
         return JobResult(job.trigger, None, [])
 
@@ -36,11 +31,12 @@ def test_triggers_while_busy_coalesce_into_one_run_with_the_latest_state() -> No
     )
     try:
         worker.submit(Trigger(10, 1, "loop"))
-        wait_for(lambda: len(started) == 1)
+        assert running.get(timeout=10) == Trigger(10, 1, "loop")  # the first job is running
         for t in (Trigger(20, 1, "loop"), Trigger(15, 2, "image"), Trigger(30, 2, "loop")):
             worker.submit(t)  # all while the first job runs
         release.set()
-        wait_for(lambda: worker.results.qsize() == 2 and worker.coalescer.idle)
+        results = [worker.results.get(timeout=10).trigger for _ in range(2)]
+        assert results == started
         assert started == [Trigger(10, 1, "loop"), Trigger(30, 2, "image+loop")]
         assert worker.coalescer.coalesced == 2 and worker.coalescer.runs == 2
     finally:
@@ -60,17 +56,21 @@ def test_the_seq_of_a_run_never_goes_back() -> None:
 
 
 def test_a_failing_job_is_counted_and_the_worker_keeps_going() -> None:
+    failing: queue.Queue[int] = queue.Queue()
+
     def run(job: Job) -> JobResult:
         if job.trigger.seq == 1:
+            failing.put(1)
             raise RuntimeError("boom")
         return JobResult(job.trigger, None, [])
 
     worker = LcaiWorker(lambda t: Job(t, [], [], np.zeros((0, 2)), None, None), run=run)
     try:
         worker.submit(Trigger(1, 1, "loop"))
-        wait_for(lambda: worker.errors == 1 and worker.coalescer.idle)
+        assert failing.get(timeout=10) == 1  # the first job ran (and raises) before the second is submitted
         worker.submit(Trigger(2, 1, "loop"))
-        wait_for(lambda: worker.results.qsize() == 1)
+        assert worker.results.get(timeout=10).trigger.seq == 2  # queued after the failed job was counted
+        assert worker.errors == 1
     finally:
         worker.close()
 
