@@ -40,20 +40,11 @@ fi
 """Print one README table row (measured columns) per bundled recording."""
 from pathlib import Path
 
-import numpy as np
-
-from schemas.recording import read_frames, recording_info
+from schemas.recording import recording_info, recording_length_m
 
 for path in sorted(Path("recordings").glob("*.mcap")):
     info = recording_info(path)
-    length = 0.0  # summed over the vehicles of a fleet recording
-    for vehicle in info["vehicles"] if len(info["vehicles"]) > 1 else [None]:
-        frames = list(read_frames(path, vehicle=vehicle))
-        if info["has_ground_truth"]:
-            xy = np.array([f.gt_pose[:2] for f in frames])
-            length += float(np.hypot(*np.diff(xy, axis=0).T).sum())
-        else:
-            length += float(sum(np.hypot(f.odom_delta[0], f.odom_delta[1]) for f in frames))
+    length = recording_length_m(path)  # summed over the vehicles of a fleet recording
     print(f"| `{path.name}` | {info['frames']} | {length:.1f} | {info['beams']} | "
           f"{'yes' if info['has_ground_truth'] else 'no'} | {'yes' if info['has_image'] else 'no'} |"
           f"  ({path.stat().st_size / 1e6:.2f} MB)")

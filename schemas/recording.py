@@ -22,7 +22,14 @@ damaged file (CLI: `hiermap recover`).
 
 from __future__ import annotations
 
-from schemas.recording_reader import read_frames, read_images, read_messages, read_metadata, recording_info
+from schemas.recording_reader import (
+    read_frames,
+    read_images,
+    read_messages,
+    read_metadata,
+    recording_info,
+    recording_length_m,
+)
 from schemas.recording_recover import recover_recording
 from schemas.recording_writer import METADATA_NAME, WORLD_FRAME, RecordingWriter
 
@@ -33,6 +40,7 @@ __all__ = [
     "read_messages",
     "read_metadata",
     "recording_info",
+    "recording_length_m",
     "recover_recording",
     "METADATA_NAME",
     "WORLD_FRAME",

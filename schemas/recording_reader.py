@@ -10,6 +10,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
 from mcap.reader import McapReader, make_reader
 
 from hiermap import types as core
@@ -233,3 +234,18 @@ def recording_info(path: str | Path) -> dict[str, Any]:
         "channels": channels,
         "metadata": metadata,
     }
+
+
+def recording_length_m(path: str | Path) -> float:
+    """Route length of a recording, metres, summed over its vehicles: along the ground-truth poses
+    when it has them, else the odometry increments (the bundled-recordings table's column)."""
+    info = recording_info(path)
+    length = 0.0
+    for vehicle in info["vehicles"] if len(info["vehicles"]) > 1 else [None]:
+        frames = list(read_frames(path, vehicle=vehicle))
+        if info["has_ground_truth"]:
+            xy = np.array([f.gt_pose[:2] for f in frames])
+            length += float(np.hypot(*np.diff(xy, axis=0).T).sum())
+        else:
+            length += float(sum(np.hypot(f.odom_delta[0], f.odom_delta[1]) for f in frames))
+    return length

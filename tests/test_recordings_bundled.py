@@ -8,10 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from schemas.recording import read_frames, recording_info
+from schemas.recording import recording_info, recording_length_m
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDINGS = ROOT / "recordings"
@@ -63,15 +62,8 @@ def test_bundled_file_matches_its_table_row(row: dict[str, str]) -> None:
     assert info["beams"] == int(row["beams"])
     assert info["has_ground_truth"] == (row["ground truth"] == "yes")
     assert info["has_image"] == (row["image"] == "yes")
-    length = 0.0  # a fleet recording (several vehicles): frames and length summed over the vehicles
-    for vehicle in info["vehicles"] if len(info["vehicles"]) > 1 else [None]:
-        frames = list(read_frames(path, vehicle=vehicle))
-        if info["has_ground_truth"]:
-            xy = np.array([f.gt_pose[:2] for f in frames])
-            length += float(np.hypot(*np.diff(xy, axis=0).T).sum())
-        else:
-            length += float(sum(np.hypot(f.odom_delta[0], f.odom_delta[1]) for f in frames))
-    assert length == pytest.approx(float(row["length (m)"]), abs=0.051)
+    # a fleet recording (several vehicles): length summed over the vehicles
+    assert recording_length_m(path) == pytest.approx(float(row["length (m)"]), abs=0.051)
 
 
 IMPORTED = [r for r in ROWS if r["command"].startswith("`hiermap import carmen")]
