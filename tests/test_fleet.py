@@ -229,6 +229,10 @@ def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tm
         obs.wait_alive({"ugv2/crossloc"}, 120, check)
         system.start_service("ingest", "ugv2", ["--replay", str(recording), "--rate", "max"])
         wait(lambda: len(got["belief"]) >= len(fb), 120, "cross beliefs of every ugv2 frame", check)
+        # each vehicle's own chain (its lcai's submap configuration) is built in parallel: wait for it
+        for v, last in (("ugv1", fa[-1].seq), ("ugv2", fb[-1].seq)):
+            obs.wait_for(lambda v=v, last=last: obs.counter(f"{v}/lcai", "last_seq") >= last, 120,
+                         f"{v}'s chain", check)
         from services.crossloc import fleet_map
 
         merged = fleet_map("hiermap", system.endpoint, timeout_s=10.0)
