@@ -1,10 +1,13 @@
 """Cross-vehicle relocalization service: vehicle V localizes in PEER's published map (hiermap.fleet).
 
 Inputs: V's `<p>/V/frame` + `<p>/V/label` (joined on seq), and as side inputs PEER's
-`<p>/PEER/label` and `<p>/PEER/eigen/model`. Every input is caught up from its producer's history at
-start (`StageRuntime._catch_up`: side inputs with `catch_up=True` too), so a crossloc started late,
-or restarted, first rebuilds PEER's map state (all labels, every model; the localizer keeps the
-newest) and then V's frames — late-joiner safe. Outputs: cross loop events on V's own `<p>/V/loop`
+`<p>/PEER/frame` (its scans, for the geometric verification of the cross claims; only subscribed
+when `verify.enabled`), `<p>/PEER/label` and `<p>/PEER/eigen/model`. Every input is caught up from
+its producer's history at start (`StageRuntime._catch_up`: side inputs with `catch_up=True` too, in
+this order: PEER's frames, then its labels, which pair them up by seq in the localizer's scan store
+exactly as the offline run feeds them), so a crossloc started late, or restarted, first rebuilds
+PEER's map state (all scans and labels, every model; the localizer keeps the newest) and then V's
+frames — late-joiner safe. Outputs: cross loop events on V's own `<p>/V/loop`
 with `matched_vehicle=PEER` (the bayes stage of V publishes its own loops there with
 `matched_vehicle=""`), and the cross belief (node ids of PEER) on `<p>/V/cross/PEER/belief`.
 Queryable `<p>/V/cross/PEER/query/node`: V's current place in PEER's map.
@@ -87,18 +90,22 @@ class CrossLocStage(StageLogic):
         self.peer = settings.peer
         self.peer_keys = Keys(settings.prefix, settings.peer)
         pc = load_pipeline_config(settings.pipeline_config)
-        self.localizer = CrossVehicleLocalizer(load_crossloc_config(settings.crossloc_config),
-                                               pc.eigenspace, pc.alignment)
+        cfg = load_crossloc_config(settings.crossloc_config)
+        self.verify = bool(cfg.verify.enabled)
+        self.localizer = CrossVehicleLocalizer(cfg, pc.eigenspace, pc.alignment)
         self.guard = VehicleGuard(settings.vehicle)
         self.peer_guard = VehicleGuard(settings.peer)
         self.latest: Any = None
         self.n_loops: dict[str, int] = {"opened": 0, "confirmed": 0, "rejected": 0}
-        self.peer_counts = {"peer_labels": 0, "peer_models": 0, "relocalized": 0}
+        self.peer_counts = {"peer_frames": 0, "peer_labels": 0, "peer_models": 0, "relocalized": 0,
+                            "verified": 0}
 
     def inputs(self) -> dict[str, Input]:
+        peer_frame = {"peer_frame": Input(self.peer_keys.frame, m.Frame, joined=False)} if self.verify else {}
         return {
             "frame": Input(self.keys.frame, m.Frame),
             "label": Input(self.keys.label, m.Label),
+            **peer_frame,  # before the labels: the catch-up feeds the streams in this order
             "peer_label": Input(self.peer_keys.label, m.Label, joined=False),
             "peer_model": Input(self.peer_keys.eigen_model, m.EigenModel, joined=False),
         }
@@ -110,7 +117,10 @@ class CrossLocStage(StageLogic):
         (self.peer_guard if stream.startswith("peer_") else self.guard).check(stream, msg)
 
     def on_side(self, stream: str, msg: Any) -> list[tuple[str, Any]]:
-        if stream == "peer_label":
+        if stream == "peer_frame":
+            self.localizer.add_foreign_frame(self.peer, msg.to_core())
+            self.peer_counts["peer_frames"] += 1
+        elif stream == "peer_label":
             self.localizer.add_foreign_label(self.peer, msg.to_core())
             self.peer_counts["peer_labels"] += 1
         else:
@@ -126,6 +136,9 @@ class CrossLocStage(StageLogic):
             self.n_loops[e.kind] += 1
         msg = m.Belief.from_core(belief, vehicle=self.vehicle)
         self.peer_counts["relocalized"] += int(belief.relocalized)
+        ver = self.localizer.last_verification
+        self.peer_counts["verified"] += int(ver is not None and ver.node_id >= 0
+                                            and ver.score >= self.localizer.cfg.verified_min_score)
         self.latest = msg
         out.append(("belief", msg))
         return out

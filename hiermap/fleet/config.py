@@ -5,11 +5,21 @@ there is no "own recent submap" in a foreign map, so T^0 ("not in the other vehi
 whole foreign map's PCA density (eq 3.5 background) plus `unmapped_offset`. The defaults of
 `obs_weight`, `unmapped_offset` and `exemplar_var_scale` were chosen on the two-route jungle run
 (seed 0, 600 m; docs/fleet.md) and checked on another seed.
+
+`verify` (not in the thesis): geometric verification of the cross claim against the PEER's stored scans
+(`hiermap.fleet.verify`, the parameters of a vehicle's own verification, `hiermap.verify`, reused;
+`exclusion_m` has no meaning across vehicles and is not used); `verify.enabled=False` is the
+appearance-only localizer. With it on, a registration scoring at least `verified_min_score` makes the
+cross belief name the verified node, ranked above every unverified claim, and a cross loop is
+confirmed only after a registration of at least `confirm_min_score` (`hiermap.fleet.gate`). Both
+thresholds were chosen on the bundled fleet recording and the 600 m seed-0 world (docs/fleet.md).
 """
 
 from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from hiermap.verify.config import VerifyConfig
 
 
 class CrossLocConfig(BaseModel):
@@ -37,3 +47,11 @@ class CrossLocConfig(BaseModel):
     reject_m: float = Field(8.0, ge=0)
     consistency_nodes: int = Field(1, ge=0)
     support_scale_m: float = Field(20.0, ge=0, description="confidence × (1-exp(-support/scale)); 0: off")
+    verify: VerifyConfig = Field(default_factory=VerifyConfig,
+                                 description="geometric verification against the peer's scans; "
+                                 "enabled=False: appearance only")
+    verified_min_score: float = Field(3.0, ge=0, description="ICP score from which the cross belief names "
+                                      "the verified node with confidence 0.5 + 0.5·score·rms_floor_m (above "
+                                      "every unverified claim, whose confidence is halved)")
+    confirm_min_score: float = Field(5.0, ge=0, description="ICP score a verification naming the "
+                                     "hypothesis node must reach before a cross loop is confirmed")

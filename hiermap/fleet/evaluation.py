@@ -11,8 +11,9 @@ same world frame. For query frame t and radius r:
   t's near set; every other claim is a false positive (`hiermap.eval.scoring.pr_curve`).
 
 Ours: `CrossVehicleLocalizer` fed with A's map state — `timing="final"`: A's final model and all
-labels before B's first frame; `timing="live"`: as published over time (A's labels and models up to
-B's current stamp, the two runs starting together). Peer: the single-scan nearest A frame in A's
+labels (and frames, for the geometric verification) before B's first frame; `timing="live"`: as
+published over time (A's frames, labels and models up to B's current stamp, the two runs starting
+together). Peer: the single-scan nearest A frame in A's
 final eigenspace (score −distance; with "live" only among A's frames recorded by then), scored at
 node level (its node) and at frame level.
 """
@@ -90,7 +91,7 @@ def run_cross(map_out: Sequence[StepOutput], map_frames: Sequence[Frame], query_
         upto = len(map_out) if timing == "final" else int(np.searchsorted(stamps_a, frame.stamp_s, "right"))
         while fed < upto:
             o = map_out[fed]
-            loc.update_foreign_map(map_vehicle, o.model, [o.label])
+            loc.update_foreign_map(map_vehicle, o.model, [o.label], [map_frames[fed]])
             fed += 1
         b, ev = loc.step(frame, out.label)
         beliefs.append(b)

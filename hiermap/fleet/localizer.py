@@ -15,7 +15,14 @@ States: T^0 ("not in the other vehicle's map") and the foreign vehicle's candida
    projected into the foreign eigenspace and scored per foreign node (`ForeignMap.node_loglik`);
    T^0 takes the foreign PCA density + `unmapped_offset`; weight = obs_weight · min(1, step/spacing);
 3. log-sum-exp normalisation, MAP, top-k, confidence (mass of the best node ±1), hypotheses
-   (`hiermap.bayes.hypotheses.HypothesisTracker`), events tagged `matched_vehicle`.
+   (`hiermap.bayes.hypotheses.HypothesisTracker`), events tagged `matched_vehicle`;
+4. verification (`cfg.verify.enabled`, not in the thesis): the claim is registered against the
+   peer's stored scans (`hiermap.fleet.verify.CrossVerifier`; the peer's frames come with
+   `add_foreign_frame`). A registration with score >= `verified_min_score` makes the belief name the
+   verified node with confidence 0.5 + 0.5·score·rms_floor_m (in [0.5, 1]); otherwise the filter's
+   claim stays with half its confidence (in [0, 0.5]): verified claims rank above every appearance-
+   only one. A cross loop is confirmed only after a registration of the hypothesis node with score >=
+   `confirm_min_score` (`hiermap.fleet.gate`).
 
 A newer foreign model/labels may arrive between any two frames; new foreign nodes enter with zero mass.
 Deterministic: the same frames, labels and foreign map updates in the same order give the same output.
@@ -36,8 +43,10 @@ from hiermap.eigenspace import Eigenspace, EigenspaceConfig
 from hiermap.errors import InputError
 from hiermap.fleet.config import CrossLocConfig
 from hiermap.fleet.foreign import ForeignMap
+from hiermap.fleet.gate import ConfirmationGate
+from hiermap.fleet.verify import CrossVerifier
 from hiermap.segmentation import FrameRejected
-from hiermap.types import NO_NODE, Belief, EigenModel, Frame, Label, LoopEvent
+from hiermap.types import NO_NODE, Belief, EigenModel, Frame, Label, LoopEvent, Verification
 
 TINY = 1e-300
 
@@ -57,6 +66,9 @@ class CrossVehicleLocalizer:
         self._last_shift_m = 0.0
         self._hyp = HypothesisTracker(HypothesisParams(cfg.open_threshold, cfg.hold_threshold, cfg.confirm_m,
                                                        cfg.reject_m, cfg.consistency_nodes))
+        self.verifier = CrossVerifier(cfg.verify) if cfg.verify.enabled else None
+        self._gate = ConfirmationGate(cfg.confirm_min_score, cfg.consistency_nodes)
+        self.last_verification: Verification | None = None  # of the last step (None: verify off)
 
     # ---- the foreign map ---------------------------------------------------------------------------
     def _peer(self, vehicle: str) -> ForeignMap:
@@ -68,16 +80,29 @@ class CrossVehicleLocalizer:
         return self.foreign
 
     def update_foreign_map(self, vehicle: str, model: EigenModel | None = None,
-                           labels: Sequence[Label] = ()) -> None:
-        """Feed the peer's newer labels (seq order; already seen seqs are skipped) and/or model."""
-        peer = self._peer(vehicle)
+                           labels: Sequence[Label] = (), frames: Sequence[Frame] = ()) -> None:
+        """Feed the peer's frames (any order, for verification), its newer labels (seq order; already
+        seen seqs are skipped) and/or model."""
+        self._peer(vehicle)
+        for frame in frames:
+            self.add_foreign_frame(vehicle, frame)
         for lab in labels:
-            peer.add_label(lab)
+            self.add_foreign_label(vehicle, lab)
         if model is not None:
-            peer.set_model(model)
+            self._peer(vehicle).set_model(model)
 
     def add_foreign_label(self, vehicle: str, label: Label) -> None:
+        """One peer label (seq order, no gaps: InputError on a node id jump; duplicates ignored)."""
         self._peer(vehicle).add_label(label)
+        if self.verifier is not None:
+            self.verifier.add_peer_label(label)
+
+    def add_foreign_frame(self, vehicle: str, frame: Frame) -> None:
+        """One peer frame (its scan is stored for verification once its label arrived; ignored when
+        verification is off; duplicates ignored)."""
+        self._peer(vehicle)
+        if self.verifier is not None:
+            self.verifier.add_peer_frame(frame)
 
     # ---- one local frame ---------------------------------------------------------------------------
     def step(self, frame: Frame, own_label: Label) -> tuple[Belief, tuple[LoopEvent, ...]]:
@@ -122,9 +147,9 @@ class CrossVehicleLocalizer:
         if own_label.node_shift:
             self._last_shift_m = travel
         self._p = p
-        return self._belief(own_label, step_m)
+        return self._belief(frame, own_label, step_m)
 
-    def _belief(self, label: Label, step_m: float) -> tuple[Belief, tuple[LoopEvent, ...]]:
+    def _belief(self, frame: Frame, label: Label, step_m: float) -> tuple[Belief, tuple[LoopEvent, ...]]:
         cfg, p = self.cfg, self._p
         n = p.shape[0] - 1
         best, best_sub, conf, topk = NO_NODE, NO_NODE, 0.0, ()
@@ -145,4 +170,19 @@ class CrossVehicleLocalizer:
         belief = Belief(seq=int(label.seq), node_id=node, submap_id=sub, prob=prob, p_unmapped=float(p[0]),
                         relocalized=bool(relocalized), topk=topk, hypothesis=state, hypothesis_node=hnode,
                         confidence=conf)
+        if self.verifier is None:
+            return belief, events
+        ver = self.verifier.step(frame, belief)
+        self.last_verification = ver
+        state, events = self._gate.step(int(label.seq), label.node_id, state, hnode, self._hyp.submap,
+                                        events, ver)
+        if ver.node_id >= 0 and ver.score >= cfg.verified_min_score:
+            # a verified claim (the MAP node, a chain neighbour or a global match) ranks above every
+            # appearance-only one: confidence in [0.5, 1] by the ICP score (max 1 / rms_floor_m)
+            vprob = float(p[1 + ver.node_id]) if ver.node_id < n else 0.0
+            vconf = 0.5 + 0.5 * min(1.0, float(ver.score) * cfg.verify.rms_floor_m)
+            belief = dataclasses.replace(belief, node_id=int(ver.node_id), submap_id=int(ver.submap_id),
+                                         prob=vprob, relocalized=True, hypothesis=state, confidence=vconf)
+        else:  # not verified: the filter's claim, its confidence in [0, 0.5]
+            belief = dataclasses.replace(belief, hypothesis=state, confidence=0.5 * belief.confidence)
         return belief, events
