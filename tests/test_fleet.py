@@ -124,6 +124,77 @@ def test_live_timing_sees_only_the_map_published_so_far(fleet) -> None:
                for b, n in zip(run.beliefs, run.n_map_frames, strict=True) if n > 0)
 
 
+def test_verification_lifts_the_curve_and_every_confirmed_cross_loop_is_right_in_both_timings(fleet) -> None:
+    """Geometric verification against ugv1's scans (the default) against the appearance-only filter
+    (verify.enabled=False): a better curve in both timings, and no wrong confirmation in live timing,
+    where the filter alone confirms a wrong place on this world."""
+    fa, fb, oa, ob = fleet
+    off = CrossLocConfig.model_validate({"verify": {"enabled": False}})
+    for timing in ("final", "live"):
+        on_res = evaluate_fleet(fa, fb, "ugv1", timing=timing, map_out=oa, query_out=ob)
+        off_res = evaluate_fleet(fa, fb, "ugv1", off, timing=timing, map_out=oa, query_out=ob)
+        for r in ("3", "5"):
+            on, base = on_res["radii"][r], off_res["radii"][r]
+            assert on["ours"]["f1_max"] > base["ours"]["f1_max"], (timing, r)
+            assert on["ours"]["pr_auc"] > base["ours"]["pr_auc"], (timing, r)
+            assert on["confirmed"] >= 1 and on["confirmed_correct"] == on["confirmed"], (timing, r)
+
+
+def test_cross_verifier_stores_the_peers_scans_whatever_order_frames_and_labels_arrive(fleet) -> None:
+    from hiermap.fleet.verify import CrossVerifier
+
+    fa, fb, oa, ob = fleet
+    inline, labels_first = CrossVerifier(), CrossVerifier()
+    for f, o in zip(fa, oa, strict=True):
+        assert inline.add_peer_frame(f) and inline.add_peer_label(o.label)
+    for o in oa:
+        labels_first.add_peer_label(o.label)
+    assert labels_first.n_stored == 0  # nothing to register until the scans are there
+    for f in fa:
+        labels_first.add_peer_frame(f)
+    assert not labels_first.add_peer_frame(fa[0]) and not labels_first.add_peer_label(oa[0].label)
+    assert inline.store.seqs == labels_first.store.seqs == [f.seq for f in fa]
+    ref = run_cross(oa, fa, ob, fb, "ugv1")
+    for f, b in list(zip(fb, ref.beliefs, strict=True))[::25]:
+        x, y = inline.step(f, b), labels_first.step(f, b)
+        assert (x.node_id, x.matched_seq, x.score, x.confidence) == (y.node_id, y.matched_seq, y.score,
+                                                                       y.confidence)
+        assert x.node_id < 0 or 0 <= x.node_id <= oa[-1].label.node_id
+    assert CrossVerifier().step(fb[0], ref.beliefs[0]).node_id == -1  # no peer scan yet: nothing verified
+    with pytest.raises(InputError, match="ranges_m must be 1-D"):
+        CrossVerifier().add_peer_frame(dataclasses.replace(fa[0], ranges_m=fa[0].ranges_m[None]))
+    with pytest.raises(InputError, match="node_id=-1"):
+        CrossVerifier().add_peer_label(dataclasses.replace(oa[0].label, node_id=-1))
+
+
+def test_confirmation_gate_holds_a_cross_loop_until_a_registration_names_its_node() -> None:
+    from hiermap.fleet.gate import ConfirmationGate
+    from hiermap.types import NO_NODE, LoopEvent, Verification
+
+    def ver(seq: int, node: int = NO_NODE, score: float = 0.0) -> Verification:
+        return Verification(seq=seq, node_id=node, submap_id=node // 3 if node >= 0 else NO_NODE, score=score)
+
+    opened = LoopEvent(1, "opened", 10, 4, 1, 0.6, "ugv1")
+    confirmed = LoopEvent(5, "confirmed", 11, 5, 1, 0.7, "ugv1")
+    gate = ConfirmationGate(5.0, 1)
+    assert gate.step(1, 10, "open", 4, 1, (opened,), ver(1, 4, 1.0)) == ("open", (opened,))
+    # the tracker confirms, but the only good registration is elsewhere (node 9): held, reported open
+    assert gate.step(5, 11, "confirmed", 5, 1, (confirmed,), ver(5, 9, 30.0)) == ("open", ())
+    # a registration of a chain neighbour of the hypothesis node releases it, naming the registered node
+    assert gate.step(6, 11, "confirmed", 5, 1, (), ver(6, 6, 6.0)) == (
+        "confirmed", (LoopEvent(6, "confirmed", 11, 6, 2, 0.7, "ugv1"),))
+    # held, then the tracker drops the hypothesis: it ends rejected
+    gate = ConfirmationGate(5.0, 1)
+    gate.step(1, 10, "open", 4, 1, (opened,), ver(1))
+    assert gate.step(5, 11, "confirmed", 5, 1, (confirmed,), ver(5, 5, 4.9)) == ("open", ())  # below 5
+    state, events = gate.step(9, 12, "none", NO_NODE, NO_NODE, (), ver(9, 5, 20.0))
+    assert state == "none" and events == (LoopEvent(9, "rejected", 12, 5, 1, 0.7, "ugv1"),)
+    # verified while open: the tracker's confirmation passes unchanged
+    gate = ConfirmationGate(5.0, 1)
+    gate.step(1, 10, "open", 4, 1, (opened,), ver(1, 4, 8.0))
+    assert gate.step(5, 11, "confirmed", 5, 1, (confirmed,), ver(5)) == ("confirmed", (confirmed,))
+
+
 def test_node_correct_counts_a_node_right_only_when_it_holds_a_near_frame() -> None:
     near = np.array([[False, True, False], [False, False, False]])
     nodes = np.array([0, 0, 1])

@@ -7,10 +7,14 @@ one frame's geometric verification (`hiermap.fleet.verify.CrossVerifier`) named 
 (within `consistency_nodes`) with an ICP score of at least `min_score`. A confirmation without one is
 held: it is published at the first later frame that verifies while the tracker still holds the
 hypothesis confirmed (event seq = that frame), or it ends as "rejected" when the tracker drops it.
+A confirmation at a frame that verifies names the registered node (the geometric evidence; the
+tracker's node may be its chain neighbour), else the tracker's node.
 While held, the belief reports the hypothesis as "open". "opened" and "rejected" pass unchanged.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 from hiermap.types import NO_NODE, LoopEvent, Verification
 
@@ -35,7 +39,10 @@ class ConfirmationGate:
                 self._verified, self._held = False, None
                 out.append(e)
             elif e.kind == "confirmed":
-                if self._verified or ok:
+                if ok:  # verified at this frame: the event names the registered node
+                    out.append(dataclasses.replace(e, matched_node=int(ver.node_id),
+                                                   matched_submap=int(ver.submap_id)))
+                elif self._verified:
                     out.append(e)
                 else:
                     self._held = e
@@ -46,7 +53,7 @@ class ConfirmationGate:
             self._verified = True
         held = self._held
         if held is not None and state == "confirmed" and self._verified:
-            out.append(LoopEvent(int(seq), "confirmed", int(query_node), int(hyp_node), int(hyp_submap),
+            out.append(LoopEvent(int(seq), "confirmed", int(query_node), int(ver.node_id), int(ver.submap_id),
                                  held.confidence, held.matched_vehicle))
             self._held = None
         elif held is not None and state != "confirmed":
