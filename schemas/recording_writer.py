@@ -193,32 +193,58 @@ class RecordingWriter:
         """Record any typed message on the channel named by its key (channel created on first use)."""
         if not isinstance(msg, WireMessage) or not type(msg).SCHEMA:
             raise InputError(f"msg: expected a schemas.messages message, got {type(msg).__name__}")
-        cls = type(msg)
-        if key not in self._channels:  # first message on this key: check it against the key table
+        self._write_typed(key, type(msg), encode(msg), stamp_s, msg.seq)
+
+    @_locked
+    def write_encoded(
+        self, key: str, cls: type[WireMessage], payload: bytes, stamp_s: float, seq: int
+    ) -> None:
+        """Record codec bytes of a `cls` message as they are (no decode, no re-encode): what a recorder
+        received. The caller vouches that `payload` decodes as `cls` with this `seq` (e.g. it decoded
+        it): the readers refuse a file holding one message that does not decode."""
+        if not isinstance(payload, (bytes, bytearray)):
+            raise InputError(f"payload: expected codec bytes, got {type(payload).__name__}")
+        self._write_typed(key, cls, bytes(payload), stamp_s, seq)
+
+    def _write_typed(self, key: str, cls: type[WireMessage], data: bytes, stamp_s: float, seq: int) -> None:
+        known = self._channels.get(key)
+        if known is not None and known[1] == cls.SCHEMA_ID:
+            channel_id = known[0]
+        else:  # first message on this key: check it against the key table, register the channel
             try:
                 expected = message_class_for_key(key, self.prefix)
             except MessageError:
                 expected = cls  # a key outside the table (e.g. a query reply topic): trust the caller
             if expected is not cls:
                 raise InputError(f"key {key!r}: carries {expected.SCHEMA_ID}, not {cls.SCHEMA_ID}")
+            channel_id = self._channel(
+                key,
+                cls.SCHEMA_ID,
+                "jsonschema",
+                lambda: json_schema_bytes(cls),
+                CODEC_NAME,
+                {"schema": cls.SCHEMA_ID, "codec": CODEC_NAME},
+            )
+        if self._closed:
+            raise InputError(f"{self.path}: the recording is closed; open a new RecordingWriter")
         log_time = _ns(stamp_s)
-        channel_id = self._channel(
-            key,
-            cls.SCHEMA_ID,
-            "jsonschema",
-            lambda: json_schema_bytes(cls),
-            CODEC_NAME,
-            {"schema": cls.SCHEMA_ID, "codec": CODEC_NAME},
-        )
-        self._writer.add_message(channel_id, log_time, encode(msg), log_time, msg.seq % 2**32)
+        self._writer.add_message(channel_id, log_time, data, log_time, seq % 2**32)
 
     @_locked
     def write_frame(self, frame: core.Frame, *, vehicle: str | None = None) -> None:
         """Record a frame on `<prefix>/<vehicle>/frame` (+ Foxglove scan, odometry and ground truth)."""
-        v = vehicle or self.vehicle
+        self.write_frame_message(Frame.from_core(frame, vehicle=vehicle or self.vehicle))
+
+    @_locked
+    def write_frame_message(self, msg: Frame, payload: bytes | None = None) -> None:
+        """`write_frame` of a wire `Frame` (its vehicle names the key); `payload` = its codec bytes when
+        the caller has them (a recorder: written as received, not re-encoded)."""
+        if not isinstance(msg, Frame):
+            raise InputError(f"msg: expected a schemas.messages.Frame, got {type(msg).__name__}")
+        v = msg.vehicle
         keys = self._keys if v == self.vehicle else Keys(self.prefix, v)
-        msg = Frame.from_core(frame, vehicle=v)
-        self.write_message(keys.frame, msg, frame.stamp_s)
+        data = encode(msg) if payload is None else payload
+        self.write_encoded(keys.frame, Frame, data, msg.stamp_s, msg.seq)
         if not self.foxglove:
             return
         pose = self._dead_reckoned.get(v)
@@ -226,23 +252,23 @@ class RecordingWriter:
             pose = msg.gt_pose.copy() if msg.gt_pose is not None else np.zeros(3)
         pose = _compose(pose, msg.odom_delta)
         self._dead_reckoned[v] = pose
-        stamp = fg.time(frame.stamp_s)
+        stamp = fg.time(msg.stamp_s)
         count = self._scan_count.get(v, 0)
         self._scan_count[v] = count + 1
         if count % self.foxglove_scan_every == 0:
-            self._write_foxglove_scan(v, msg, pose, frame.stamp_s)
+            self._write_foxglove_scan(v, msg, pose, msg.stamp_s)
         self.write_foxglove(
             f"/{v}/odom",
             "foxglove.PoseInFrame",
             {"timestamp": stamp, "frame_id": WORLD_FRAME, "pose": fg.pose2d(*pose)},
-            frame.stamp_s,
+            msg.stamp_s,
         )
         if msg.gt_pose is not None:
             self.write_foxglove(
                 f"/{v}/gt",
                 "foxglove.PoseInFrame",
                 {"timestamp": stamp, "frame_id": WORLD_FRAME, "pose": fg.pose2d(*msg.gt_pose)},
-                frame.stamp_s,
+                msg.stamp_s,
             )
 
     def _write_foxglove_scan(self, v: str, msg: Frame, pose: np.ndarray, stamp_s: float) -> None:

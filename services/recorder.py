@@ -1,12 +1,26 @@
 """Recorder service: journals every data key of a vehicle (and the UAV images) to MCAP and answers
 history range queries.
 
-Subscribes `<p>/<v>/**` and `<p>/uav/*/image` (not diag, queries or liveliness). Each message is
-validated (schema from its key, codec checks), de-duplicated by (key, seq, bytes) — restarted
-stages republish from seq 0 — and appended to the MCAP file through `schemas.recording.
-RecordingWriter`: the same channels, schemas and codec bytes as the offline runner's output. A
-message's log time is the stamp of the frame with its seq (it waits in memory until that frame is
-known). The file is finished (summary, index) on SIGINT/SIGTERM.
+Subscribes `<p>/<v>/**` and `<p>/uav/*/image` (not diag, queries or liveliness). Each payload is
+journaled as the producer published it (its bytes, not a re-encoding), de-duplicated by (key, seq,
+bytes) — restarted stages republish from seq 0 — and, with `-o FILE`, appended to the MCAP file
+through `schemas.recording.RecordingWriter.write_encoded`: the same channels, schemas, codec bytes
+and log times as the offline runner's output. A message's log time is the stamp of the frame with
+its seq (it waits in memory until that frame is known). The file is finished (summary, index) on
+SIGINT/SIGTERM.
+
+How much is validated: what the journal's readers need, nothing they do themselves.
+* Always: the key names a known message (`schemas.keys`), the encoding's schema id is that class's
+  (`schema`), the codec framing and the header's `seq` and `vehicle` (`decode`, `schemas.
+  recording_peek`), and the vehicle is this one (`invalid`; UAV images excepted). A payload that
+  fails is counted in diag `rejected` and journaled nowhere.
+* With a file: the full `codec.decode` (every value: NaN, ranges, caps) and the fixed sizes of a
+  stream (`VehicleGuard`: beams, λ, (d, λ)), because one recorded message that does not decode makes
+  `read_messages`/`read_frames` refuse the whole file; the Foxglove scan/odometry channels need the
+  decoded frame anyway.
+* Without a file (only history queries, e.g. `hiermap bench pipeline`): no value checks; the
+  consumers of a history reply decode and validate it like any live sample, so a payload with a
+  well-formed header but bad arrays would be served and refused there.
 
 Queryable `<p>/<v>/query/history?key=<key or suffix>&from=<seq>&to=<seq>&last=<n>` replies with the
 journaled messages in seq order. After a crash the recorder starts over: it re-fetches every key's
@@ -15,7 +29,6 @@ history from the producers' own journals (see services/stage.py) and rewrites th
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import threading
 from pathlib import Path
@@ -25,13 +38,15 @@ import zenoh
 from pydantic import Field
 
 from hiermap.errors import InputError
+from schemas import codec
 from schemas.keys import message_class_for_key
 from schemas.messages import Frame, GeoImage
+from schemas.recording_peek import peek
 from services.common import VehicleGuard
-from services.journal import parse_range, query_params
+from services.journal import parse_range, prev_of, query_params
 from services.settings import ServiceSettings
 from services.stage import StageLogic, StageRuntime
-from services.wire import WrongSchema, decode
+from services.wire import Invalid, WrongSchema
 
 log = logging.getLogger(__name__)
 SKIP_SUFFIXES = ("diag", "query/node", "query/map", "query/history")
@@ -49,83 +64,137 @@ class RecorderStage(StageLogic):
         self.keys = keys
         self.prefix = settings.prefix
         self.lock = threading.Lock()
-        self.store: dict[str, dict[int, list[tuple[bytes, str, Any, bytes]]]] = {}
+        self.store: dict[str, dict[int, list[tuple[bytes, str]]]] = {}  # key -> seq -> (payload, encoding)
         self.trimmed: dict[str, int] = {}  # per key: seqs below this were dropped from memory
         self.stamps: dict[int, float] = {}
-        self.unstamped: dict[int, list[tuple[str, Any]]] = {}  # seq -> messages waiting for their frame
+        self.unstamped: dict[int, list[tuple[str, type, bytes, int]]] = {}  # seq -> waiting for its frame
         self.writer: Any = None
         self.counts: dict[str, int] = {}
         self.guard = VehicleGuard(settings.vehicle)
+        self._classes: dict[str, tuple[str, type | None]] = {}  # key -> (suffix, class; None = not journaled)
+        self._uav_base = f"{self.prefix}/uav/"
+        self.chain: dict[str, int] = {}  # key -> watermark (see _link); resyncs fetch from the next seq
+        self.links: dict[str, dict[int, int]] = {}  # key -> prev -> seq of samples beyond a gap
 
     # ---- intake (callback threads: lean, one lock) ----------------------------------------------
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        self.ingest(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
+    def _on_sample(self, sample: zenoh.Sample) -> int | None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        return self.ingest(key, payload, str(sample.encoding), prev_of(sample))
 
-    def ingest(self, key: str, payload: bytes, encoding: str) -> None:
+    def _class_of(self, key: str) -> tuple[str, type | None]:
+        """(suffix, message class) of a key; class None for the keys not journaled (diag, queries,
+        liveliness). Raises MessageError for a key that carries no known message."""
+        known = self._classes.get(key)
+        if known is None:
+            suffix = key[len(self.keys.base) + 1 :] if key.startswith(self.keys.base + "/") else key
+            skip = suffix in SKIP_SUFFIXES or suffix.startswith("alive/")
+            known = (suffix, None if skip else message_class_for_key(key, self.prefix))
+            if len(self._classes) < 100_000:  # keys are few (streams, clouds, skips); bound it anyway
+                self._classes[key] = known
+        return known
+
+    def ingest(self, key: str, payload: bytes, encoding: str, prev: int | None = None) -> int | None:
+        """Validate one received payload and journal it as it is (see the module docstring for how much
+        is validated: the full codec decode when a file is written, the framing otherwise). `prev` is
+        the sample's chain link (the previous seq its producer published on the key). Returns the
+        payload's seq (journaled now or before), None when it was not for the journal or rejected."""
         rt = self.runtime
-        suffix = key[len(self.keys.base) + 1 :] if key.startswith(self.keys.base + "/") else key
-        if suffix in SKIP_SUFFIXES or suffix.startswith("alive/"):
-            return
-        digest = hashlib.blake2b(payload, digest_size=16).digest()
         try:
-            cls = message_class_for_key(key, self.prefix)
-            msg = decode(payload, encoding, cls)
-        except (WrongSchema, InputError) as exc:
+            suffix, cls = self._class_of(key)
+            if cls is None:
+                return None
+            schema = encoding.rsplit(";", 1)[-1].strip() if ";" in encoding else ""
+            if schema and schema != cls.SCHEMA_ID:
+                raise WrongSchema(f"encoding schema {schema[:60]!r} is not the expected {cls.SCHEMA_ID!r}")
+            if self.writer is not None:  # the file's readers refuse it whole for one undecodable message
+                msg: Any = codec.decode(payload, cls)
+                seq, vehicle = int(msg.seq), msg.vehicle
+            else:  # history replies: their consumers decode (validate) them
+                msg = None
+                fields = peek(payload, cls)
+                seq, vehicle = fields["seq"], fields["vehicle"]
+        except InputError as exc:  # WrongSchema, DecodeError, MessageError (unknown key)
             with self.lock:
+                rt.diag.received += 1
                 rt.diag.reject("schema" if isinstance(exc, WrongSchema) else "decode", str(exc), key)
-            return
+            return None
         with self.lock:
             rt.diag.received += 1
-            if not key.startswith(f"{self.prefix}/uav/"):
+            if not key.startswith(self._uav_base):
                 try:
-                    self.guard.check(key, msg)
+                    if msg is not None:
+                        self.guard.check(key, msg)
+                    elif vehicle != self.guard.vehicle:
+                        raise Invalid(f"{key}.vehicle={vehicle!r} but we serve {self.guard.vehicle!r}")
                 except InputError as exc:
                     rt.diag.reject("invalid", str(exc), key)
-                    return
-            seq = int(msg.seq)
-            by_seq = self.store.setdefault(key, {})
-            if seq < self.trimmed.get(key, 0) or any(d == digest for _p, _e, _m, d in by_seq.get(seq, ())):
+                    return None
+            by_seq = self.store.get(key)
+            if by_seq is None:
+                by_seq = self.store[key] = {}
+            same_seq = by_seq.get(seq)
+            if seq < self.trimmed.get(key, 0) or (
+                same_seq is not None and any(p == payload for p, _e in same_seq)
+            ):
                 rt.diag.extra["duplicates"] = rt.diag.extra.get("duplicates", 0) + 1
-                return
-            by_seq.setdefault(seq, []).append((payload, encoding, msg, digest))
-            if len(by_seq) > self.settings.history_max:  # memory bound; the MCAP file keeps everything
-                oldest = min(by_seq)
-                del by_seq[oldest]
-                self.trimmed[key] = oldest + 1
+                return seq
+            if same_seq is None:
+                by_seq[seq] = [(payload, encoding)]
+                if len(by_seq) > self.settings.history_max:  # memory bound; the MCAP file keeps everything
+                    oldest = min(by_seq)
+                    del by_seq[oldest]
+                    self.trimmed[key] = oldest + 1
+            else:
+                same_seq.append((payload, encoding))
             self.counts[suffix] = self.counts.get(suffix, 0) + 1
             rt.diag.processed += 1
-            if isinstance(msg, Frame):
-                self.stamps[int(msg.seq)] = float(msg.stamp_s)
-                rt.diag.last_seq = max(rt.diag.last_seq, int(msg.seq))
-            self._journal(key, msg)
+            if cls is Frame:
+                rt.diag.last_seq = max(rt.diag.last_seq, seq)
+            if prev is not None:
+                self._link(key, seq, prev)
+            if msg is not None:
+                self._journal(key, cls, payload, msg)
+        return seq
 
-    def _write(self, key: str, msg: Any, stamp: float) -> None:
-        if isinstance(msg, Frame):
-            self.writer.write_frame(msg.to_core(), vehicle=msg.vehicle)
+    def _link(self, key: str, seq: int, prev: int) -> None:
+        """Advance the key's watermark: the newest seq up to which its chain is unbroken (held)."""
+        done = self.chain.get(key, -1)
+        if prev == done:
+            links = self.links.get(key)
+            while links and seq in links:
+                seq = links.pop(seq)
+            self.chain[key] = seq
+        elif seq > done:  # beyond a gap: linked once the gap is filled
+            self.links.setdefault(key, {})[prev] = seq
+
+    def _write(self, key: str, cls: type, payload: bytes, seq: int, stamp: float, msg: Any = None) -> None:
+        if cls is Frame:
+            self.writer.write_frame_message(msg, payload)
         else:
-            self.writer.write_message(key, msg, stamp)
+            self.writer.write_encoded(key, cls, payload, stamp, seq)
 
-    def _journal(self, key: str, msg: Any) -> None:
+    def _journal(self, key: str, cls: type, payload: bytes, msg: Any) -> None:
         """Append to the MCAP now when the log time (the frame's stamp) is known, else when it is."""
-        if self.writer is None:
+        seq = int(msg.seq)
+        if cls is Frame or cls is GeoImage:
+            stamp = float(msg.stamp_s)
+            self._write(key, cls, payload, seq, stamp, msg)
+            if cls is Frame:
+                self.stamps[seq] = stamp
+                for k, c, p, s in self.unstamped.pop(seq, []):
+                    self._write(k, c, p, s, stamp)
             return
-        if isinstance(msg, (Frame, GeoImage)):
-            self._write(key, msg, float(msg.stamp_s))
-            if isinstance(msg, Frame):
-                for k, waiting in self.unstamped.pop(int(msg.seq), []):
-                    self._write(k, waiting, float(msg.stamp_s))
-            return
-        stamp = self.stamps.get(int(msg.seq))
+        stamp = self.stamps.get(seq)
         if stamp is None:
-            self.unstamped.setdefault(int(msg.seq), []).append((key, msg))
+            self.unstamped.setdefault(seq, []).append((key, cls, payload, seq))
         else:
-            self._write(key, msg, stamp)
+            self._write(key, cls, payload, seq, stamp)
 
     def _flush(self) -> None:
         """At shutdown: messages whose frame never came are written with log time 0."""
         for seq in sorted(self.unstamped):
-            for key, msg in self.unstamped[seq]:
-                self._write(key, msg, 0.0)
+            for key, cls, payload, s in self.unstamped[seq]:
+                self._write(key, cls, payload, s, 0.0)
         self.unstamped.clear()
 
     # ---- lifecycle --------------------------------------------------------------------------------
@@ -151,12 +220,30 @@ class RecorderStage(StageLogic):
         self.resync(runtime)
 
     def resync(self, runtime: StageRuntime) -> None:
-        """Catch up: every producer journal, from the start (duplicates of live samples are dropped).
-        At start-up, and again after a router restart or when a service (re)appears (services/stage.py):
-        what was published while the router was away reached no subscriber."""
-        for sel in (f"{self.keys.base}/**?from=0", f"{self.keys.all_uav_images}?from=0"):
-            for sample in runtime.get_all(sel):  # bounded; a timed-out query runs the resync again
-                self.ingest(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
+        """Catch up on what reached no subscriber (at start-up; after a router restart or when a service
+        (re)appears, services/stage.py). With nothing journaled yet: every producer journal from seq 0.
+        Then: the newest sample of every key (`?last=1`, which also finds new keys), and each key
+        whose newest seq is beyond its watermark from the seq after it, so a resync costs one query per
+        key with a gap instead of the whole journal again. Duplicates of what is held are dropped."""
+        base = self.keys.base
+        with self.lock:
+            known = bool(self.chain)
+        selectors = []
+        if not known:
+            selectors.append(f"{base}/**?from=0")
+        else:
+            newest: dict[str, int] = {}
+            for sample in runtime.get_all(f"{base}/**?last=1"):  # bounded; a timeout re-runs the resync
+                seq = self._on_sample(sample)
+                if seq is not None:
+                    newest[str(sample.key_expr)] = max(seq, newest.get(str(sample.key_expr), -1))
+            with self.lock:
+                marks = {key: self.chain.get(key, -1) for key in newest}
+            selectors += [f"{key}?from={marks[key] + 1}" for key, seq in newest.items() if seq > marks[key]]
+        selectors.append(f"{self.keys.all_uav_images}?from=0")  # few, all at seq 0
+        for sel in selectors:
+            for sample in runtime.get_all(sel):
+                self._on_sample(sample)
 
     def idle(self, runtime: StageRuntime) -> None:
         with self.lock:
@@ -196,6 +283,6 @@ class RecorderStage(StageLogic):
             )
             if newest is not None:
                 seqs = seqs[-newest:] if newest > 0 else []
-            items = [(p, e) for s in seqs for p, e, _m, _d in by_seq[s]]
+            items = [item for s in seqs for item in by_seq[s]]
         for payload, encoding in items:
             query.reply(self.keys.query_history, payload, encoding=encoding, attachment=key.encode())
