@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import IO, Any, TypeVar
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 from pydantic_core import PydanticSerializationError, to_json
 
 from hiermap import __version__
@@ -27,6 +27,7 @@ from schemas.errors import MessageError, RecordingError
 from schemas.jsonschema import json_schema_bytes
 from schemas.keys import Keys, message_class_for_key
 from schemas.messages import Frame, GeoImage
+from schemas.recording_mcap import McapWriter
 
 METADATA_NAME = "hiermap"
 WORLD_FRAME = "world"
@@ -132,7 +133,7 @@ class RecordingWriter:
                 f"{self.path}: cannot create the recording ({exc.strerror}); "
                 f"check the directory exists and is writable"
             ) from None
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD, chunk_size=1 << 20)
+        self._writer = McapWriter(self._file, compression=CompressionType.ZSTD, chunk_size=1 << 20)
         self._writer.start(profile="", library=f"hiermap/{__version__}")
         self._writer.add_metadata(METADATA_NAME, meta)
         self._schemas: dict[str, int] = {}

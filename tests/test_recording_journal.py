@@ -248,3 +248,32 @@ def test_a_resync_fetches_each_key_from_its_watermark_not_the_whole_journal(offl
     journals.asked.clear()
     stage.resync(journals)  # nothing missing: the newest of each key only
     assert journals.asked == ["hiermap/ugv1/**?last=1", "hiermap/uav/*/image?from=0"]
+
+
+def test_the_fast_mcap_add_message_writes_the_librarys_bytes(offline_run: Path, tmp_path: Path) -> None:
+    import io
+
+    import mcap
+    from mcap.writer import CompressionType, Writer
+
+    from schemas.recording_mcap import FAST_MCAP_VERSIONS, McapWriter
+
+    with open(offline_run, "rb") as f:
+        records = [(ch.topic, ch.message_encoding, msg)
+                   for _s, ch, msg in make_reader(f).iter_messages(log_time_order=False)]
+
+    def write(cls: type) -> tuple[bytes, bool]:
+        buf = io.BytesIO()
+        w = cls(buf, compression=CompressionType.ZSTD, chunk_size=64 << 10)  # several chunks
+        w.start(profile="", library="test")
+        ids: dict[str, int] = {}
+        for topic, encoding, msg in records:
+            if topic not in ids:
+                ids[topic] = w.register_channel(topic, encoding, w.register_schema(topic, "x", b"{}"))
+            w.add_message(ids[topic], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+        w.finish()
+        return buf.getvalue(), getattr(w, "_fast", False)
+
+    fast, used = write(McapWriter)
+    assert used == (mcap.__version__ in FAST_MCAP_VERSIONS)
+    assert fast == write(Writer)[0] and len(fast) > 3 * (64 << 10)
