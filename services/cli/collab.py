@@ -14,19 +14,22 @@ EVAL_HELP = """Cross-vehicle relocalization on a two-vehicle recording (method.m
 
 Runs the map vehicle (default ugv1) through the offline pipeline to build its map, then the query
 vehicle's (ugv2) frames through hiermap.fleet.CrossVehicleLocalizer against that map (--timing final:
-the map vehicle's final model; live: its labels and models as published up to each query stamp),
-and scores with ground truth in the shared world frame: a query frame is a revisit when some map
-frame lies within r m and 1 rad; a claim is right when the named map node holds such a frame.
-Prints recall at 100 % precision, F1max and PR-AUC at each radius for ours and the single-scan peer
-(nearest map frame in the map's eigenspace), writes everything to --json and PR curves to --plots.
+the map vehicle's final model; live: its labels and models as published up to each query stamp;
+each claim verified by ICP against the map vehicle's scans unless the config says
+{"verify": {"enabled": false}}), and scores with ground truth in the shared world frame: a query
+frame is a revisit when some map frame lies within r m and 1 rad; a claim is right when the named
+map node holds such a frame. Prints recall at 100 % precision, F1max and PR-AUC at each radius for
+ours and the single-scan peer (nearest map frame in the map's eigenspace), writes everything to
+--json and PR curves to --plots.
 
 Example:  hiermap sim -o fleet.mcap --vehicles 2 --length-m 600 && hiermap eval-fleet fleet.mcap --json f.json
 """
 
 CROSSLOC_HELP = """Run the cross-vehicle relocalization stage of VEHICLE against PEER's published map.
 
-Subscribes to PEER's eigen/model and label (history fetched first: late-joiner safe) and to VEHICLE's
-frame and label (joined on seq); publishes cross loop events on VEHICLE's loop key with
+Subscribes to PEER's frame (its scans: each cross claim is verified by ICP against them), label and
+eigen/model (history fetched first: late-joiner safe) and to VEHICLE's frame and label (joined on
+seq); publishes cross loop events (confirmed only after a registration) on VEHICLE's loop key with
 matched_vehicle=PEER and the cross belief on <prefix>/VEHICLE/cross/PEER/belief. Liveliness
 <prefix>/VEHICLE/alive/crossloc, diag on <prefix>/VEHICLE/diag.
 
