@@ -52,6 +52,28 @@ def sign_fix(U: np.ndarray) -> np.ndarray:
     return U * signs
 
 
+EVD_MAX_DIM = 300  # up to this d the full divide-and-conquer eigh is faster than the top-λ subset
+
+
+def top_eigh(C_lower: np.ndarray, lam: int) -> tuple[np.ndarray, np.ndarray]:
+    """The λ largest eigenpairs of a symmetric (d, d) matrix of which only the lower triangle is read
+    (Fortran order; overwritten): ascending eigenvalues (λ,) and eigenvectors (d, λ).
+
+    LAPACK's subset driver (`evx`: tridiagonalise, bisection, inverse iteration) spends most of its
+    time on the λ eigenvectors of the tridiagonal matrix; the full divide-and-conquer driver (`evd`)
+    computes all d of them faster while d is small (one thread, this machine: d = 180 2.3 vs 3.9 ms,
+    d = 240 4.5 vs 6.0 ms, d = 361 11.0 vs 10.8 ms; `docs/services.md` § Performance). Both are exact
+    to round-off; a tie in the spectrum (fewer frames than λ, the first rebuild) is resolved by LAPACK
+    deterministically for a given d.
+    """
+    d = C_lower.shape[0]
+    if d <= EVD_MAX_DIM:
+        evals, U = scipy.linalg.eigh(C_lower, lower=True, overwrite_a=True, driver="evd")
+        return evals[d - lam:], U[:, d - lam:]
+    return scipy.linalg.eigh(C_lower, lower=True, overwrite_a=True, subset_by_index=[d - lam, d - 1],
+                             driver="evx")
+
+
 def _put_row(buf: np.ndarray, k: int, row: np.ndarray) -> np.ndarray:
     """Write row k of a growing (capacity, width) buffer, doubling the capacity when full.
 
@@ -201,8 +223,7 @@ class Eigenspace:
         Cu = self._S2 / n
         Cu -= np.outer(m, m).T
         lam = min(self.cfg.n_components, d)
-        evals, U = scipy.linalg.eigh(Cu.T, lower=True, overwrite_a=True, subset_by_index=[d - lam, d - 1],
-                                     driver="evx")
+        evals, U = top_eigh(Cu.T, lam)
         order = np.argsort(evals)[::-1]
         U = sign_fix(U[:, order])
         evals = np.maximum(evals[order], 0.0)
