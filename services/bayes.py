@@ -16,6 +16,7 @@ from typing import Any
 import zenoh
 
 from schemas import messages as m
+from schemas.base import trusted
 from services import wire
 from services.common import VehicleGuard, load_pipeline_config
 from services.settings import ServiceSettings
@@ -72,12 +73,13 @@ class BayesStage(StageLogic):
         )
         if model is not None:
             self.model_version = model.version
-        out: list[tuple[str, Any]] = [
-            ("loop", m.LoopEvent.from_core(e, vehicle=self.vehicle)) for e in events
-        ]
+        with trusted():  # our own outputs from the core: every consumer validates them when decoding
+            out: list[tuple[str, Any]] = [
+                ("loop", m.LoopEvent.from_core(e, vehicle=self.vehicle)) for e in events
+            ]
+            msg = m.Belief.from_core(belief, vehicle=self.vehicle)
         for e in events:
             self.n_loops[e.kind] = self.n_loops.get(e.kind, 0) + 1
-        msg = m.Belief.from_core(belief, vehicle=self.vehicle)
         self.relocalized += int(belief.relocalized)
         self.latest = msg
         out.append(("belief", msg))

@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 from schemas import messages as m
+from schemas.base import trusted
 from services.common import VehicleGuard, load_pipeline_config
 from services.settings import ServiceSettings
 from services.stage import Input, StageLogic
@@ -39,7 +40,8 @@ class EigenspaceStage(StageLogic):
     def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
         ef, model = self.eigenspace.step(parts["frame"].to_core(), parts["label"].to_core())
         out: list[tuple[str, Any]] = []
-        if model is not None:
-            out.append(("model", m.EigenModel.from_core(model, vehicle=self.vehicle)))
-        out.append(("eigenframe", m.EigenFrame.from_core(ef, vehicle=self.vehicle)))
+        with trusted():  # our own outputs from the core: every consumer validates them when decoding
+            if model is not None:
+                out.append(("model", m.EigenModel.from_core(model, vehicle=self.vehicle)))
+            out.append(("eigenframe", m.EigenFrame.from_core(ef, vehicle=self.vehicle)))
         return out

@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from schemas import messages as m
+from schemas.base import trusted
 from services.common import VehicleGuard, load_pipeline_config
 from services.settings import ServiceSettings
 from services.stage import Input, StageLogic
@@ -39,4 +40,5 @@ class SegmentationStage(StageLogic):
 
     def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
         label = self.segmenter.step(parts["frame"].to_core())
-        return [("label", m.Label.from_core(label, vehicle=self.vehicle))]
+        with trusted():  # our own output from the core: every consumer validates it when decoding
+            return [("label", m.Label.from_core(label, vehicle=self.vehicle))]
