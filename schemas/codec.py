@@ -141,11 +141,15 @@ def decode_any(data: bytes, encoding: str | None = None) -> WireMessage:
 
 
 _Plan = tuple[str, Any, int, Any, Any, Any]  # name, spec, fast kind, ge, le, extra (see _scalar_plan)
-_BlobTable = tuple[dict[str, Any], dict[str, tuple[str, int, Any]], frozenset[str], tuple[_Plan, ...]]
+_BlobTable = tuple[
+    dict[str, Any], dict[str, tuple[str, int, Any]], frozenset[str], tuple[_Plan, ...], tuple[str, ...]
+]
 _BLOBS: dict[type, _BlobTable] = {}
 _FAST_FLOAT, _FAST_INT, _FAST_BOOL, _FAST_CHOICE, _FAST_STR, _SLOW = range(6)
 _INF = float("inf")
 _I64 = 2**63
+_GOOD_NAMES: set[str] = set()  # name-rule strings already accepted (vehicle, service: a handful)
+_GOOD_NAMES_MAX = 4096
 
 
 def _scalar_plan(sc: Any) -> _Plan:
@@ -170,12 +174,17 @@ def _scalar_plan(sc: Any) -> _Plan:
 
 def _name_ok(sc: Any, v: str) -> bool:
     rule = sc.name_rule
-    return rule is None or (v == "" and rule.allow_empty) or NAME_RE.match(v) is not None
+    if rule is None or v in _GOOD_NAMES:
+        return True
+    ok = (v == "" and rule.allow_empty) or NAME_RE.match(v) is not None
+    if ok and v and len(_GOOD_NAMES) < _GOOD_NAMES_MAX:  # "" depends on allow_empty: never cached
+        _GOOD_NAMES.add(v)
+    return ok
 
 
 def _blob_table(cls: type[WireMessage]) -> _BlobTable:
     """Per class: field-order template, payload entries name -> (dtype str, ndim, spec), scalar names,
-    scalar check plan."""
+    scalar check plan, bytes field names."""
     table = _BLOBS.get(cls)
     if table is None:
         spec = cls._spec
@@ -184,14 +193,15 @@ def _blob_table(cls: type[WireMessage]) -> _BlobTable:
         blobs.update({sc.name: ("|u1", 1, sc) for sc in spec.scalars if sc.kind == "bytes"})
         scalars = frozenset(sc.name for sc in spec.scalars if sc.kind != "bytes")
         plan = tuple(_scalar_plan(sc) for sc in spec.scalars if sc.kind != "bytes")
-        table = _BLOBS[cls] = (dict.fromkeys(cls.model_fields), blobs, scalars, plan)
+        bytes_names = tuple(sc.name for sc in spec.scalars if sc.kind == "bytes")
+        table = _BLOBS[cls] = (dict.fromkeys(cls.model_fields), blobs, scalars, plan, bytes_names)
     return table
 
 
 def _build(cls: type[M], header: dict[str, Any], data: bytes, pos: int) -> M:
     owner = cls.__name__
     spec = cls._spec
-    template, blobs, scalar_names, plan = _blob_table(cls)
+    template, blobs, scalar_names, plan, bytes_names = _blob_table(cls)
     fields = header["f"]
     if not fields.keys() <= scalar_names:
         extra = sorted(str(k)[:40] for k in fields.keys() - scalar_names)
@@ -253,9 +263,9 @@ def _build(cls: type[M], header: dict[str, Any], data: bytes, pos: int) -> M:
             arr = np.frombuffer(data, dt, count, pos).copy()
             values[name] = arr if ndim == 1 else arr.reshape(shape)
         pos += nbytes + (-nbytes) % 8
-    for sc in spec.scalars:
-        if sc.kind == "bytes" and sc.name not in seen:
-            raise DecodeError(f"{owner}.{sc.name}: required bytes field is missing")
+    for name in bytes_names:
+        if name not in seen:
+            raise DecodeError(f"{owner}.{name}: required bytes field is missing")
     dims = check_arrays(owner, spec, cls.DIM_CAPS, values, DecodeError)
     if pos != size:
         raise DecodeError(f"{owner}: {size - pos} trailing bytes after the last array")
