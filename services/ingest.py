@@ -121,6 +121,8 @@ class IngestStage(StageLogic):
         if not self.frames:
             raise InputError(f"ingest: every frame of {settings.replay} is invalid (see the log)")
         self.seqs = [f.seq for f in self.frames]
+        # encoded once at start-up: the replay's publisher thread only puts (the bytes are the same)
+        self.payloads = [codec.encode(f) for f in self.frames]
         self.seq_set = set(self.seqs)
         self.acked = -1  # newest belief seq
         self.skipped_all: set[int] = set()  # frames a belief-path stage dropped (skip markers)
@@ -235,6 +237,7 @@ class IngestStage(StageLogic):
             rate = None if s.rate == "max" else float(s.rate)
             t0, stamp0 = time.monotonic(), self.frames[0].stamp_s
             self.t_first = t0
+            encoding = codec.encoding_string(m.Frame)
             for i, frame in enumerate(self.frames):
                 with self.cond:
                     while i - self._done_count() >= s.window and not self.runtime.stop.is_set():
@@ -246,11 +249,10 @@ class IngestStage(StageLogic):
                     delay = due - time.monotonic()
                     if delay > 0 and self.runtime.stop.wait(delay):
                         return
-                payload = codec.encode(frame)
                 with self.cond:
                     if frame.seq > self.acked:
                         self.sent_at[frame.seq] = time.monotonic()
-                out.put(frame.seq, payload, codec.encoding_string(m.Frame))
+                out.put(frame.seq, self.payloads[i], encoding)
                 self.published += 1
             with self.cond:
                 while self._done_count() < len(self.seqs) and not self.runtime.stop.is_set():
