@@ -144,3 +144,22 @@ def test_buffers_grow_past_their_capacity_without_changing_values() -> None:
     ex = [i for i in range(m.seq) if i % 4 in (0, 2)]  # node starts, then every 2 m
     np.testing.assert_array_equal(m.exemplar_nodes, nodes[ex])
     np.testing.assert_allclose(m.exemplar_w, (X[ex] - m.mean) @ m.basis, atol=1e-3)
+
+
+@pytest.mark.parametrize("d", [60, 320])  # the divide-and-conquer branch and the subset branch
+def test_top_eigh_is_the_leading_eigenpairs_on_both_branches(d: int) -> None:
+    from hiermap.eigenspace import EVD_MAX_DIM, top_eigh
+
+    assert (d <= EVD_MAX_DIM) == (d == 60)
+    rng = np.random.default_rng(3)
+    Q, _ = np.linalg.qr(rng.standard_normal((d, d)))
+    spectrum = np.geomspace(100.0, 1e-3, d)  # distinct eigenvalues: the eigenvectors are defined
+    C = (Q * spectrum) @ Q.T
+    lam = 12
+    w, U = top_eigh(np.asfortranarray(np.tril(C)), lam)  # only the lower triangle is read
+    assert w.shape == (lam,) and U.shape == (d, lam)
+    np.testing.assert_allclose(w, spectrum[:lam][::-1], rtol=1e-10)
+    top = Q[:, :lam][:, ::-1]
+    np.testing.assert_allclose(np.abs(np.sum(U * top, axis=0)), 1.0, atol=1e-9)  # same vectors up to sign
+    w2, U2 = top_eigh(np.asfortranarray(np.tril(C)), lam)
+    assert np.array_equal(w, w2) and np.array_equal(U, U2)  # deterministic
