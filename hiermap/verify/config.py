@@ -54,3 +54,21 @@ class VerifyConfig(BaseModel):
                                    description="max: score × max(filter posterior of the named node, "
                                    "global_prior); fixed: score × posterior for the filter's candidates, "
                                    "× global_prior for appearance-only ones")
+    refine_top: int = Field(1, ge=1, description="distinct candidate frames refined after the coarse pass "
+                            "(best by inlier ratio, RMS); with more than one, the highest verified "
+                            "confidence names the node")
+    freespace_power: float = Field(0.0, ge=0, description="score × (1 − free-space violation ratio)^power: "
+                                   "points of one scan that the registration puts where the other scan's "
+                                   "beams saw through (hiermap.verify.freespace); 0: off")
+    freespace_bins: int = Field(180, ge=8, description="bearing bins over the full circle of the stored "
+                                "polar profile (float16 each)")
+    freespace_margin_m: float = Field(0.5, ge=0, description="a point violates free space when its range is "
+                                      "below the other scan's beam range by more than this")
+    freespace_no_return_m: float = Field(0.0, ge=0, description="a beam without a return (inf or max range) "
+                                         "counts as free space this far (capped at the sensor's max range); "
+                                         "0: no evidence")
+    spread_ref_m: float = Field(3.0, gt=0, description="inlier spread (RMS distance of the matched points "
+                                "from their centroid) at and above which a registration is fully trusted")
+    spread_power: float = Field(0.0, ge=0, description="score × min(1, spread / spread_ref_m)^power: "
+                                "down-weights registrations of a small structure (a corner seen from "
+                                "1 m); 0: off")

@@ -30,6 +30,7 @@ class Registration:
     rms_m: float
     score: float
     constraint: float = 1.0  # translation_constraint of the inliers (1 when not computed)
+    spread_m: float = 0.0  # RMS distance of the inlier source points from their centroid, metres
 
 
 def register_best(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConfig,
@@ -37,9 +38,18 @@ def register_best(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyCon
     """Best registration of src (m, 2) metres over targets [(k_i, 2)] (with their unit normals
     [(k_i, 2)], zero rows = none, for point-to-plane ICP when cfg.icp == "plane"); None when no target
     has >= 3 points or src has < 3 points (nothing to verify)."""
+    regs = register_top(src, targets, cfg, target_normals, 1)
+    return regs[0] if regs else None
+
+
+def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConfig,
+                 target_normals: Sequence[np.ndarray] | None = None, n: int = 1) -> list[Registration]:
+    """Like `register_best`, but refines the best start of each of the n best distinct targets (ranked
+    by the coarse pass's inlier ratio, then RMS) and returns their registrations in that order (empty
+    when nothing can be verified)."""
     usable = [i for i, t in enumerate(targets) if len(t) >= 3]
     if len(src) < 3 or not usable:
-        return None
+        return []
     rots = np.asarray(cfg.init_rotations_rad, np.float64)
     tgt = pad_targets([targets[i] for i in usable])
     tgt_rep = np.repeat(tgt, len(rots), axis=0)  # (n_targets * n_rot, k, 2)
@@ -52,22 +62,34 @@ def register_best(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyCon
     pose, ratio, rms = icp_batch(src, tgt_rep, pose0, cfg.coarse_iter, cfg.max_corr_m, cfg.inlier_m,
                                  nrm_rep)
     order = np.lexsort((rms, -ratio))  # best ratio, then lowest RMS, then lowest index (stable)
-    b = int(order[0])
-    if cfg.refine_iter > 0:
-        p1, r1, s1 = icp_batch(src, tgt_rep[b: b + 1], pose[b: b + 1], cfg.refine_iter, cfg.max_corr_m,
-                               cfg.inlier_m, None if nrm_rep is None else nrm_rep[b: b + 1])
-        pose_b, ratio_b, rms_b = p1[0], float(r1[0]), float(s1[0])
-    else:
-        pose_b, ratio_b, rms_b = pose[b], float(ratio[b]), float(rms[b])
-    score = ratio_b / max(rms_b, cfg.rms_floor_m) if ratio_b > 0 and np.isfinite(rms_b) else 0.0
-    constraint = 1.0
-    if cfg.constraint_power > 0 and score > 0:
+    picked: list[int] = []
+    seen: set[int] = set()
+    for b in order:
+        k = int(b) // len(rots)
+        if k not in seen:
+            seen.add(k)
+            picked.append(int(b))
+            if len(picked) >= n:
+                break
+    out = []
+    for b in picked:
+        if cfg.refine_iter > 0:
+            p1, r1, s1 = icp_batch(src, tgt_rep[b: b + 1], pose[b: b + 1], cfg.refine_iter, cfg.max_corr_m,
+                                   cfg.inlier_m, None if nrm_rep is None else nrm_rep[b: b + 1])
+            pose_b, ratio_b, rms_b = p1[0], float(r1[0]), float(s1[0])
+        else:
+            pose_b, ratio_b, rms_b = pose[b], float(ratio[b]), float(rms[b])
+        score = ratio_b / max(rms_b, cfg.rms_floor_m) if ratio_b > 0 and np.isfinite(rms_b) else 0.0
+        constraint, spread = 1.0, 0.0
         k = b // len(rots)
-        tn = target_normals[usable[k]] if target_normals is not None else normals(targets[usable[k]])[0]
-        constraint = translation_constraint(src, targets[usable[k]], tn, pose_b, cfg.inlier_m)
-        score *= constraint ** cfg.constraint_power
-    return Registration(usable[b // len(rots)], pose_b, ratio_b, rms_b if np.isfinite(rms_b) else 0.0,
-                        float(score), float(constraint))
+        if (cfg.constraint_power > 0 or cfg.spread_power > 0) and score > 0:
+            tn = target_normals[usable[k]] if target_normals is not None else normals(targets[usable[k]])[0]
+            constraint, spread = inlier_geometry(src, targets[usable[k]], tn, pose_b, cfg.inlier_m)
+            score *= constraint ** cfg.constraint_power
+            score *= min(1.0, spread / cfg.spread_ref_m) ** cfg.spread_power
+        out.append(Registration(usable[k], pose_b, ratio_b, rms_b if np.isfinite(rms_b) else 0.0,
+                                float(score), float(constraint), float(spread)))
+    return out
 
 
 def normals(pts: np.ndarray, max_gap_m: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
@@ -92,13 +114,26 @@ def translation_constraint(src: np.ndarray, target: np.ndarray, target_normals: 
     normals n at the inliers' matches (0: all surfaces parallel, e.g. a featureless corridor, where ICP
     slides; 1: surfaces in every direction). src (m, 2), target (k, 2) metres, target_normals (k, 2)
     unit (zero rows: none), pose (3,) of the source in the target frame."""
+    return inlier_geometry(src, target, target_normals, pose, inlier_m)[0]
+
+
+def inlier_geometry(src: np.ndarray, target: np.ndarray, target_normals: np.ndarray, pose: np.ndarray,
+                    inlier_m: float) -> tuple[float, float]:
+    """(translation_constraint, spread_m) of the inliers (source points within inlier_m of a target
+    point after `pose`): spread_m is their RMS distance from their centroid, metres — the extent of
+    the matched structure (a registration of 1.5 m of a corner says little about the place, however
+    small its RMS). Arguments as `translation_constraint`."""
     near = NearestTarget(target[None], len(src))
     z = (np.cos(pose[2]) + 1j * np.sin(pose[2])) * (src[:, 0] + 1j * src[:, 1]) + (pose[0] + 1j * pose[1])
     _, d2, flat = near(z[None])
+    inl = d2[0] <= inlier_m * inlier_m
+    zi = z[inl]
+    spread = float(np.sqrt(np.mean(np.abs(zi - zi.mean()) ** 2))) if len(zi) > 1 else 0.0
     nn = target_normals[flat[0]]
-    use = (d2[0] <= inlier_m * inlier_m) & (np.abs(nn).sum(axis=1) > 0)
+    use = inl & (np.abs(nn).sum(axis=1) > 0)
     if use.sum() < 3:
-        return 0.0
+        return 0.0, spread
     nn = nn[use]
     ev = np.linalg.eigvalsh(nn.T @ nn)
-    return float(min(max(ev[0] / ev[1], 0.0), 1.0)) if ev[1] > 0 else 0.0  # eigvalsh may give -1e-17
+    c = float(min(max(ev[0] / ev[1], 0.0), 1.0)) if ev[1] > 0 else 0.0  # eigvalsh may give -1e-17
+    return c, spread

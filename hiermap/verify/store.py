@@ -53,12 +53,15 @@ class ScanStore:
         self._nrm: list[np.ndarray] = []
         self._node_frames: dict[int, list[int]] = {}
         self._node: list[int] = []
+        self._prof: list[np.ndarray | None] = []
 
     def __len__(self) -> int:
         return len(self.seqs)
 
-    def add(self, seq: int, node_id: int, travelled_m: float, desc: np.ndarray, pts: np.ndarray) -> None:
-        """Append one frame (desc: (descriptor_size,), pts: (m, 2) metres)."""
+    def add(self, seq: int, node_id: int, travelled_m: float, desc: np.ndarray, pts: np.ndarray,
+            profile: np.ndarray | None = None) -> None:
+        """Append one frame (desc: (descriptor_size,), pts: (m, 2) metres, profile: (n_bins,) float16
+        polar profile of `hiermap.verify.freespace`, or None: not kept)."""
         i = len(self.seqs)
         if i == len(self._desc):
             self._desc = np.concatenate([self._desc, np.zeros_like(self._desc)])
@@ -73,6 +76,7 @@ class ScanStore:
         self.travelled_m.append(float(travelled_m))
         self._node_frames.setdefault(int(node_id), []).append(i)
         self._node.append(int(node_id))
+        self._prof.append(None if profile is None else np.asarray(profile, np.float16))
 
     def nearest_of_node(self, node_id: int | list[int], desc: np.ndarray, max_travel_m: float,
                         k: int) -> list[int]:
@@ -113,6 +117,10 @@ class ScanStore:
     def normals_of(self, i: int) -> np.ndarray:
         """(m, 2) float64 unit normals of stored frame i's points (zero rows: no normal)."""
         return self._nrm[i].astype(np.float64)
+
+    def profile_of(self, i: int) -> np.ndarray | None:
+        """(n_bins,) float16 polar profile of stored frame i (`hiermap.verify.freespace`); None: not kept."""
+        return self._prof[i]
 
     def points_of(self, i: int) -> np.ndarray:
         """(m, 2) float64 body-frame points of stored frame i, metres."""

@@ -24,12 +24,15 @@ Bad input (duplicate/out-of-order seq, label/belief seq differing from the frame
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
-from hiermap.verify.register import register_best
+from hiermap.verify.freespace import erode, freespace_factor, freespace_violations, polar_profile
+from hiermap.verify.register import Registration, register_top
 from hiermap.verify.store import ScanStore, descriptor, points
 
 
@@ -41,6 +44,7 @@ class Verifier:
         self.store = ScanStore(cfg)
         self._last_seq: int | None = None
         self._node_submap: dict[int, int] = {}
+        self._cur_profile: np.ndarray | None = None
 
     def _check(self, frame: Frame, label: Label, belief: Belief) -> None:
         seq = int(frame.seq)
@@ -61,12 +65,16 @@ class Verifier:
         self._last_seq = int(frame.seq)
         desc = descriptor(frame, cfg.descriptor_size, cfg.descriptor_clip_m)
         pts = points(frame, cfg.max_stored_points, cfg.max_point_range_m)
+        prof = None
+        if cfg.freespace_power > 0:
+            prof = polar_profile(frame, cfg.freespace_bins, cfg.freespace_no_return_m)
+        self._cur_profile = prof
         ver = Verification(seq=int(frame.seq))
         max_travel_m = label.travelled_m - cfg.exclusion_m
         claim = bool(belief.relocalized and belief.node_id >= 0)
         if claim or cfg.global_frames > 0:
             ver = self._verify(belief, claim, max_travel_m, desc, pts)
-        self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts)
+        self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts, prof)
         self._node_submap.setdefault(int(label.node_id), int(label.submap_id))
         return ver
 
@@ -132,8 +140,9 @@ class Verifier:
         if cfg.global_frames > 0:
             gi, go = self._global_candidates(belief, max_travel_m, desc, idx)
             idx, owner = idx + gi, owner + go
-        reg = register_best(src, [self.store.points_of(i) for i in idx], cfg,
-                            [self.store.normals_of(i) for i in idx]) if idx else None
+        regs = register_top(src, [self.store.points_of(i) for i in idx], cfg,
+                            [self.store.normals_of(i) for i in idx], cfg.refine_top) if idx else []
+        reg, conf = self._pick(regs, idx, owner, pts, belief)
         if reg is None:  # the named node has no usable stored frame outside the exclusion window
             if not claim:
                 return Verification(seq=int(belief.seq))
@@ -141,14 +150,33 @@ class Verifier:
                                 submap_id=int(belief.submap_id))
         i = idx[reg.index]
         node, prob = owner[reg.index]
-        conf = reg.score
-        if cfg.confidence == "score_x_prob":
-            conf *= prob
-        elif cfg.confidence == "score_x_conf":
-            conf *= float(belief.confidence)
         submap = (int(belief.submap_id) if claim and node == belief.node_id
                   else self._node_submap.get(node, NO_NODE))
         return Verification(seq=int(belief.seq), node_id=node, submap_id=submap,
                             matched_seq=self.store.seqs[i], T_matched_scan=reg.pose,
                             inlier_ratio=reg.inlier_ratio, rms_m=reg.rms_m,
                             score=reg.score, confidence=float(conf))
+
+    def _pick(self, regs: list[Registration], idx: list[int], owner: list[tuple[int, float]],
+              pts: np.ndarray, belief: Belief) -> tuple[Registration | None, float]:
+        """The registration with the highest verified confidence (first wins ties), its score times the
+        free-space factor when on, and that confidence."""
+        cfg = self.cfg
+        best: Registration | None = None
+        best_conf = -1.0
+        cur_er = erode(self._cur_profile) if self._cur_profile is not None else None
+        for reg in regs:
+            score = reg.score
+            prof = self.store.profile_of(idx[reg.index]) if cur_er is not None else None
+            if cur_er is not None and prof is not None and score > 0:
+                v_cur, v_tgt = freespace_violations(pts, cur_er, self.store.points_of(idx[reg.index]),
+                                                    erode(prof), reg.pose, cfg.freespace_margin_m)
+                score *= freespace_factor(v_cur, v_tgt, cfg.freespace_power)
+            conf = score
+            if cfg.confidence == "score_x_prob":
+                conf *= owner[reg.index][1]
+            elif cfg.confidence == "score_x_conf":
+                conf *= float(belief.confidence)
+            if conf > best_conf:
+                best, best_conf = replace(reg, score=float(score)), conf
+        return best, float(best_conf)
