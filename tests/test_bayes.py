@@ -186,3 +186,72 @@ def test_rank_nodes_orders_by_posterior_breaks_ties_by_node_id_and_sums_the_chai
     assert mass == pytest.approx(0.2 + 0.3 + 0.3)  # nodes 0, 1, 2
     best, topk, mass = rank_nodes(np.array([0.5, 0.5]), top_k=5)  # one node: k clipped to n
     assert (best, len(topk), mass) == (0, 1, 0.5)
+
+
+# ---- T^0 on a never-seen place (the "recent" saturation defect and its fix) ------------------------
+LAM = 40  # as the default λ: the calibrated T^0 gives a perfect match a margin of τ·λ/(2κ) = 16 nats
+
+
+def _synthetic_stream(n_m: int, appearance_at: dict[int, np.ndarray], rng: np.random.Generator
+                      ) -> list[tuple[Label, EigenFrame, EigenModel | None]]:
+    """1 frame per metre, 10 m nodes, 20 m submaps; node i looks like A[i] (its 3 exemplars), frames of
+    node i are A[i] + noise unless `appearance_at[t]` says otherwise. A model (submaps so far, v = 1)
+    arrives at each submap shift."""
+    n_nodes = n_m // 10 + 1
+    A = 20.0 * rng.standard_normal((n_nodes, LAM))  # node appearances, far apart
+    out = []
+    version = 0
+    for t in range(n_m):
+        node, sub = t // 10, t // 20
+        lab = Label(t, sub, node, t % 20 == 0, t % 10 == 0, "", 0.0, 0.0, float(t), np.zeros(3))
+        model = None
+        if t % 20 == 0 and sub > 0:
+            version += 1
+            nodes = np.arange(2 * sub)
+            ex_nodes = np.repeat(nodes, 3)
+            ex_w = A[ex_nodes] + 0.1 * rng.standard_normal((ex_nodes.size, LAM))
+            means = A[nodes].reshape(sub, 2, LAM).mean(axis=1)
+            model = EigenModel(version, t, np.zeros(8), np.zeros((8, LAM)), np.arange(sub), means,
+                               np.full(sub, float(LAM)), np.full(sub, 20), exemplar_nodes=ex_nodes,
+                               exemplar_w=ex_w)
+        w = appearance_at.get(t, A[node] + 0.1 * rng.standard_normal(LAM))
+        out.append((lab, EigenFrame(t, version, w), model))
+    return out
+
+
+def _never_seen_place(model_kind: str) -> tuple[float, float]:
+    """Max posterior of a mapped node over 10 m of a never-seen place at t = 45..54 (2–3 nodes admitted),
+    and of the correct node over a true revisit of node 0 at t = 65..74."""
+    rng = np.random.default_rng(7)
+    base = _synthetic_stream(80, {}, np.random.default_rng(7))
+    A0 = base[0][1].w  # node 0's look
+    new = {}
+    for t in range(45, 55):  # d² = 144 from node 0's exemplars (τ·σ = 16), farther from everything else
+        u = rng.standard_normal(LAM)
+        new[t] = A0 + 12.0 * u / np.linalg.norm(u)
+    revisit = {t: A0 + 0.1 * rng.standard_normal(LAM) for t in range(65, 75)}
+    tf = TopologicalFilter(BayesConfig(unmapped_model=model_kind))
+    p_new, p_rev = 0.0, 0.0
+    for lab, eig, model in _synthetic_stream(80, {**new, **revisit}, np.random.default_rng(7)):
+        b, _ = tf.step(lab, eig, model)
+        if 45 <= lab.seq < 55:
+            p_new = max(p_new, 1.0 - b.p_unmapped)
+        if 70 <= lab.seq < 75:
+            p_rev = max(p_rev, sum(x.prob for x in b.topk if x.node_id == 0))
+    return p_new, p_rev
+
+
+@pytest.mark.parametrize("kind", ["mixture", "calibrated"])
+def test_a_never_seen_place_keeps_its_mass_in_t0_with_few_nodes(kind: str) -> None:
+    """With T^0 ≥ the calibrated constant, a place at d² = 144 ≫ τ·σ = 16 from the nearest of 2–3
+    admitted nodes cannot take the posterior from T^0, and a true revisit still does."""
+    p_new, p_rev = _never_seen_place(kind)
+    assert p_new < 0.05
+    assert p_rev > 0.9
+
+
+def test_recent_t0_saturates_on_a_never_seen_place_the_defect() -> None:
+    """The "recent" T^0 (last modelled submap, 20+ m behind) scores the new place worse than node 0
+    does, so the nearest old node wins the posterior (the defect the calibrated T^0 fixes)."""
+    p_new, _ = _never_seen_place("recent")
+    assert p_new > 0.99

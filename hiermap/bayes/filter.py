@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from hiermap.bayes.hypotheses import HypothesisParams, HypothesisTracker
 from hiermap.bayes.motion import banded_node_prediction, submap_shift_prediction
 from hiermap.bayes.ranking import rank_nodes
-from hiermap.observation import NearestExemplar, background_loglik, submap_loglik
+from hiermap.observation import NearestExemplar, background_loglik, loglik_from_sqdist, submap_loglik
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, EigenFrame, EigenModel, Label, LoopEvent
 
@@ -43,8 +43,13 @@ class BayesConfig(BaseModel):
     evidence_spacing_m: float = Field(1.0, gt=0, description="travel that counts as one full observation")
     var_floor: float = Field(1e-3, gt=0, description="floor on per-dimension variances")
     unmapped_offset: float = Field(0.0, description="added to the T^0 log-likelihood (before weighting)")
-    unmapped_model: str = Field("recent", pattern="^(recent|background)$",
-                                description="T^0 likelihood: last mapped submap, or whole-map PCA density")
+    unmapped_model: str = Field("recent", pattern="^(recent|background|calibrated|mixture)$",
+                                description="T^0 likelihood: recent = last mapped submap; background = "
+                                "whole-map PCA density; calibrated = a node kernel at squared distance "
+                                "unmapped_tau·(typical submap spread); mixture = ½ recent + ½ calibrated")
+    loglik_ratio_cap: float = Field(0.0, ge=0, description="robust likelihood: no state's log-lik "
+                                    "falls more than this below the frame's best (nats, unweighted); 0: off")
+    unmapped_tau: float = Field(0.4, gt=0, description="calibrated T^0: distance, in typical submap spreads")
     thesis_unmapped_loglik: float = Field(-0.5, description="T^0 log-likelihood for the thesis model")
     exclusion_m: float = Field(20.0, ge=0, description="recent travel excluded from the candidates")
     motion_sigma_m: float = Field(3.0, gt=0, description="σ of the node motion model, metres")
@@ -82,6 +87,8 @@ class TopologicalFilter:
         self._ex_kernel: NearestExemplar | None = None  # per model
         self._rows_key: tuple[int, int] = (-1, -1)  # (model version, n) of the cached rows
         self._rows = np.zeros(0, np.int64)
+        self._calib_key = -1  # model version of the cached calibrated T^0 log-likelihood
+        self._calib = 0.0
         self._hyp = HypothesisTracker(HypothesisParams(cfg.open_threshold, cfg.hold_threshold, cfg.confirm_m,
                                                        cfg.reject_m, cfg.consistency_nodes))
 
@@ -155,11 +162,11 @@ class TopologicalFilter:
                 ll_sub = submap_loglik(eig.w, m.submap_means, m.submap_spreads, cfg.observation_model,
                                        cfg.var_floor)
                 ll_nodes = ll_sub[rows]
-            if cfg.unmapped_model == "recent":
-                ll0 = float(ll_last) + cfg.unmapped_offset
-            else:
-                ll0 = background_loglik(eig.w, m.eigenvalues, cfg.observation_model, cfg.var_floor,
-                                        cfg.thesis_unmapped_loglik) + cfg.unmapped_offset
+            ll0 = self._unmapped_loglik(eig.w, m, float(ll_last)) + cfg.unmapped_offset
+            if cfg.loglik_ratio_cap > 0:
+                floor = max(ll0, float(np.max(ll_nodes))) - cfg.loglik_ratio_cap
+                ll0 = float(np.logaddexp(ll0, floor))
+                ll_nodes = np.logaddexp(ll_nodes, floor)
             logp[0] += weight * ll0
             logp[1:] += weight * ll_nodes
         top = float(np.max(logp))
@@ -170,6 +177,30 @@ class TopologicalFilter:
         return self._belief(label, step_m, self._p)
 
     # -- internals -------------------------------------------------------------------------------------
+    def _unmapped_loglik(self, w: np.ndarray, m: EigenModel, ll_recent: float) -> float:
+        """log p(W_t | T^0) for `cfg.unmapped_model` (before the offset and the weight)."""
+        kind = self.cfg.unmapped_model
+        if kind == "recent":
+            return ll_recent
+        if kind == "background":
+            return background_loglik(w, m.eigenvalues, self.cfg.observation_model, self.cfg.var_floor,
+                                     self.cfg.thesis_unmapped_loglik)
+        if self._calib_key != m.version:
+            self._calib = self._calibrated_loglik(m, w.shape[0])
+            self._calib_key = m.version
+        if kind == "calibrated":
+            return self._calib
+        return float(np.logaddexp(ll_recent, self._calib) - np.log(2.0))
+
+    def _calibrated_loglik(self, m: EigenModel, lam: int) -> float:
+        """The node kernel's log-likelihood at d² = τ·(median submap spread σ), i.e. a frame τ typical
+        spreads from a node's nearest exemplar (or mean): a place that far from every node is new."""
+        cfg = self.cfg
+        sigma = float(np.median(m.submap_spreads))
+        scale = cfg.exemplar_var_scale if cfg.node_appearance == "exemplars" else 1.0
+        return float(loglik_from_sqdist(np.array([cfg.unmapped_tau * sigma]), np.array([scale * sigma]), lam,
+                                        cfg.observation_model, cfg.var_floor)[0])
+
     def _model_rows(self, m: EigenModel, n: int) -> np.ndarray:
         """(n,) row of each mapped node's submap in the model (cached per model version and n)."""
         if self._rows_key != (m.version, n):
