@@ -78,53 +78,64 @@ def check_scalar(owner: str, s: ScalarSpec, v: Any, err: type[Exception]) -> Any
     return v
 
 
+_ArrayPlan = tuple[tuple[str, Arr, np.dtype, int, tuple[int | str, ...], bool], ...]
+_ARRAY_PLANS: dict[int, tuple[MessageSpec, _ArrayPlan]] = {}
+
+
+def _array_plan(spec: MessageSpec) -> _ArrayPlan:
+    """Per array field, once per message class: name, spec, dtype, ndim, shape, and whether its values
+    need screening (a float/int array with some NaN/inf/bound rule)."""
+    entry = _ARRAY_PLANS.get(id(spec))
+    if entry is None or entry[0] is not spec:
+        rows = []
+        for name, a in spec.arrays:
+            free = a.nan and a.inf and a.ge is None and a.le is None
+            screen = a.np_dtype.kind in "fi" and not free
+            rows.append((name, a, a.np_dtype, len(a.shape), tuple(a.shape), screen))
+        entry = _ARRAY_PLANS[id(spec)] = (spec, tuple(rows))
+    return entry[1]
+
+
 def check_arrays(
     owner: str, spec: MessageSpec, caps: dict[str, int], values: dict[str, Any], err: type[Exception]
 ) -> dict[str, int]:
     """Dtype, shape-consistency, size-cap, finiteness and bound checks; returns the symbol lengths."""
     dims: dict[str, int] = {}
     source: dict[str, str] = {}
-    for name, a_spec in spec.arrays:
-        where = f"{owner}.{name}"
+    for name, a_spec, np_dtype, ndim, shape, screen in _array_plan(spec):
         a = values.get(name)
         if a is None:
             if a_spec.optional:
                 continue
-            raise err(f"{where}: required array is missing")
+            raise err(f"{owner}.{name}: required array is missing")
         if not isinstance(a, np.ndarray):
-            raise err(f"{where}: expected an array, got {type(a).__name__}")
-        if a.dtype != a_spec.np_dtype:
-            raise err(f"{where}: dtype {a.dtype.str} is not the required {a_spec.dtype}")
-        if a.ndim != len(a_spec.shape):
+            raise err(f"{owner}.{name}: expected an array, got {type(a).__name__}")
+        if a.dtype != np_dtype:
+            raise err(f"{owner}.{name}: dtype {a.dtype.str} is not the required {a_spec.dtype}")
+        got_shape = a.shape
+        if len(got_shape) != ndim:
             raise err(
-                f"{where}: shape {a.shape} has {a.ndim} axes, expected {len(a_spec.shape)} "
-                f"{tuple(a_spec.shape)}"
+                f"{owner}.{name}: shape {got_shape} has {len(got_shape)} axes, expected {ndim} {shape}"
             )
-        for want, got in zip(a_spec.shape, a.shape, strict=False):
-            if isinstance(want, int):
+        for want, got in zip(shape, got_shape, strict=False):
+            if type(want) is int:
                 if got != want:
-                    raise err(f"{where}: shape {a.shape} does not match {tuple(a_spec.shape)}")
+                    raise err(f"{owner}.{name}: shape {got_shape} does not match {shape}")
                 continue
             if want in dims:
                 if dims[want] != got:
                     raise err(
-                        f"{where}: shape {a.shape} gives {want}={got} but {source[want]} has "
+                        f"{owner}.{name}: shape {got_shape} gives {want}={got} but {source[want]} has "
                         f"{want}={dims[want]}"
                     )
                 continue
             cap = caps.get(want, DEFAULT_MAX_DIM)
             if got > cap:
-                raise err(f"{where}: {want}={got} exceeds the cap of {cap}")
+                raise err(f"{owner}.{name}: {want}={got} exceeds the cap of {cap}")
             dims[want] = got
             source[want] = name
-        if (
-            a.size == 0
-            or a.dtype.kind not in "fi"
-            or (a_spec.nan and a_spec.inf and a_spec.ge is None and a_spec.le is None)
-        ):
-            continue
-        if _bad_values(a, a_spec):
-            _explain(where, a, a_spec, err)
+        if screen and a.size and _bad_values(a, a_spec):
+            _explain(f"{owner}.{name}", a, a_spec, err)
     return dims
 
 
