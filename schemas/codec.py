@@ -27,7 +27,7 @@ from pydantic_core import from_json, to_json
 from schemas.base import WireMessage
 from schemas.checks import check_arrays, check_scalar
 from schemas.errors import DecodeError, MessageError
-from schemas.fields import DEFAULT_MAX_STR, NAME_RE, Arr
+from schemas.fields import DEFAULT_MAX_STR, NAME_RE
 from schemas.messages import BY_SCHEMA_ID
 
 MAGIC = b"HMW1"
@@ -141,9 +141,8 @@ def decode_any(data: bytes, encoding: str | None = None) -> WireMessage:
 
 
 _Plan = tuple[str, Any, int, Any, Any, Any]  # name, spec, fast kind, ge, le, extra (see _scalar_plan)
-_BlobTable = tuple[
-    dict[str, Any], dict[str, tuple[str, int, Any]], frozenset[str], tuple[_Plan, ...], tuple[str, ...]
-]
+_Blob = tuple[str, int, Any, int, bool]  # dtype str, ndim, spec, item size, is a bytes field
+_BlobTable = tuple[dict[str, Any], dict[str, _Blob], frozenset[str], tuple[_Plan, ...], tuple[str, ...]]
 _BLOBS: dict[type, _BlobTable] = {}
 _FAST_FLOAT, _FAST_INT, _FAST_BOOL, _FAST_CHOICE, _FAST_STR, _SLOW = range(6)
 _INF = float("inf")
@@ -183,14 +182,15 @@ def _name_ok(sc: Any, v: str) -> bool:
 
 
 def _blob_table(cls: type[WireMessage]) -> _BlobTable:
-    """Per class: field-order template, payload entries name -> (dtype str, ndim, spec), scalar names,
-    scalar check plan, bytes field names."""
+    """Per class: field-order template, payload entries name -> (dtype str, ndim, spec, item size, is a
+    bytes field), scalar names, scalar check plan, bytes field names."""
     table = _BLOBS.get(cls)
     if table is None:
         spec = cls._spec
-        blobs: dict[str, tuple[str, int, Any]] = {}
-        blobs.update({n: (a.np_dtype.str, len(a.shape), a) for n, a in spec.arrays})
-        blobs.update({sc.name: ("|u1", 1, sc) for sc in spec.scalars if sc.kind == "bytes"})
+        blobs: dict[str, _Blob] = {}
+        for n, a in spec.arrays:
+            blobs[n] = (a.np_dtype.str, len(a.shape), a, a.np_dtype.itemsize, False)
+        blobs.update({sc.name: ("|u1", 1, sc, 1, True) for sc in spec.scalars if sc.kind == "bytes"})
         scalars = frozenset(sc.name for sc in spec.scalars if sc.kind != "bytes")
         plan = tuple(_scalar_plan(sc) for sc in spec.scalars if sc.kind != "bytes")
         bytes_names = tuple(sc.name for sc in spec.scalars if sc.kind == "bytes")
@@ -241,7 +241,7 @@ def _build(cls: type[M], header: dict[str, Any], data: bytes, pos: int) -> M:
         if name in seen:
             raise DecodeError(f"{owner}.{name}: array appears twice")
         seen.add(name)
-        want_dt, ndim, field_spec = known
+        want_dt, ndim, field_spec, itemsize, is_bytes = known
         if dt != want_dt:
             shown = repr(str(dt)[:20]) if dt not in _DTYPES else dt
             raise DecodeError(f"{owner}.{name}: dtype {shown} is not the required {np.dtype(want_dt).name}")
@@ -252,12 +252,12 @@ def _build(cls: type[M], header: dict[str, Any], data: bytes, pos: int) -> M:
             if type(n) is not int or not 0 <= n <= 2**31:
                 raise DecodeError(f"{owner}.{name}: bad shape {str(shape)[:60]}")
             count *= n
-        nbytes = count * _DTYPES[dt].itemsize
+        nbytes = count * itemsize
         if pos + nbytes > size:
             raise DecodeError(
                 f"{owner}.{name}: needs {nbytes} bytes at offset {pos} of a {size}-byte payload (truncated?)"
             )
-        if dt == "|u1" and not isinstance(field_spec, Arr):  # a bytes field
+        if is_bytes:
             values[name] = check_scalar(owner, field_spec, bytes(data[pos : pos + nbytes]), DecodeError)
         else:
             arr = np.frombuffer(data, dt, count, pos).copy()
