@@ -17,10 +17,12 @@ How much is validated: what the journal's readers need, nothing they do themselv
 * With a file: the full `codec.decode` (every value: NaN, ranges, caps) and the fixed sizes of a
   stream (`VehicleGuard`: beams, λ, (d, λ)), because one recorded message that does not decode makes
   `read_messages`/`read_frames` refuse the whole file; the Foxglove scan/odometry channels need the
-  decoded frame anyway.
+  decoded frame anyway. For the same reason (`read_frames` refuses two frames at one seq) a second,
+  different frame at a seq already written is rejected (`invalid`).
 * Without a file (only history queries, e.g. `hiermap bench pipeline`): no value checks; the
   consumers of a history reply decode and validate it like any live sample, so a payload with a
-  well-formed header but bad arrays would be served and refused there.
+  well-formed header but bad arrays would be served and refused there; it is kept next to, never
+  instead of, the real message of its seq.
 
 Queryable `<p>/<v>/query/history?key=<key or suffix>&from=<seq>&to=<seq>&last=<n>` replies with the
 journaled messages in seq order. After a crash the recorder starts over: it re-fetches every key's
@@ -138,6 +140,9 @@ class RecorderStage(StageLogic):
             ):
                 rt.diag.extra["duplicates"] = rt.diag.extra.get("duplicates", 0) + 1
                 return seq
+            if same_seq is not None and cls is Frame and msg is not None:  # read_frames refuses the file
+                rt.diag.reject("invalid", f"{key}: a second, different frame at seq {seq}", key)
+                return None
             if same_seq is None:
                 by_seq[seq] = [(payload, encoding)]
                 if len(by_seq) > self.settings.history_max:  # memory bound; the MCAP file keeps everything

@@ -145,7 +145,9 @@ def test_a_bad_payload_is_counted_and_journaled_nowhere(offline_run: Path, tmp_p
 def test_with_a_file_the_values_are_checked_too(offline_run: Path, tmp_path: Path) -> None:
     """A header-valid frame with NaN odometry or another beam count would make the file unreadable:
     with a file it is rejected (decode / invalid); without one it is served to history consumers,
-    which decode and refuse it (the recorder does not check values it does not use)."""
+    which decode and refuse it (the recorder does not check values it does not use), next to the real
+    frame of its seq, never instead of it. With a file a second, different frame at a seq is refused
+    (the readers refuse a file with two frames at one seq)."""
     msgs = codec_messages(offline_run)
     frames = [(p, codec.decode(p, m.Frame)) for k, p, _e, _s in msgs if k == FRAME]
     payload, frame = frames[3]
@@ -153,17 +155,23 @@ def test_with_a_file_the_values_are_checked_too(offline_run: Path, tmp_path: Pat
     i = payload.rindex(raw)
     nan_frame = payload[:i] + np.array([np.nan, 0.0, 0.0]).tobytes() + payload[i + len(raw) :]
     short = codec.encode(frame.model_copy(update={"seq": LIMIT, "ranges_m": frame.ranges_m[:90]}))
+    other = codec.encode(frame.model_copy(update={"stamp_s": frame.stamp_s + 1.0}))  # valid, seq 3 again
     enc = codec.encoding_string(m.Frame)
-    for out, rejected in ((tmp_path / "rec.mcap", {"decode": 1, "invalid": 1}), (None, {})):
+    for out, rejected in ((tmp_path / "rec.mcap", {"decode": 1, "invalid": 2}), (None, {})):
         stage = recorder(out)
         for p, _f in frames:
             stage.ingest("hiermap/ugv1/frame", p, enc)
         stage.ingest("hiermap/ugv1/frame", nan_frame, enc)
         stage.ingest("hiermap/ugv1/frame", short, enc)
+        stage.ingest("hiermap/ugv1/frame", other, enc)
         assert dict(stage.runtime.diag.rejected) == rejected
+        held = stage.store[FRAME]
         if out is not None:
             stage.close()
             assert len(list(read_frames(out))) == LIMIT
+            assert all(len(held[s]) == 1 for s in range(LIMIT))
+        else:  # kept next to, not instead of, the real frames (their consumers refuse or pick)
+            assert held[3][0][0] == payload and len(held[3]) == 3 and len(held[LIMIT]) == 1
 
 
 def test_peek_reads_the_header_scalars_of_every_message_kind(offline_run: Path) -> None:
