@@ -126,8 +126,8 @@ def test_live_timing_sees_only_the_map_published_so_far(fleet) -> None:
 
 def test_verification_lifts_the_curve_and_every_confirmed_cross_loop_is_right_in_both_timings(fleet) -> None:
     """Geometric verification against ugv1's scans (the default) against the appearance-only filter
-    (verify.enabled=False): a better curve in both timings, and no wrong confirmation in live timing,
-    where the filter alone confirms a wrong place on this world."""
+    (verify.enabled=False): a better curve in both timings, a right cross loop in final timing and no
+    wrong one in either, while the filter alone confirms a wrong place in live timing on this world."""
     fa, fb, oa, ob = fleet
     off = CrossLocConfig.model_validate({"verify": {"enabled": False}})
     for timing in ("final", "live"):
@@ -137,7 +137,32 @@ def test_verification_lifts_the_curve_and_every_confirmed_cross_loop_is_right_in
             on, base = on_res["radii"][r], off_res["radii"][r]
             assert on["ours"]["f1_max"] > base["ours"]["f1_max"], (timing, r)
             assert on["ours"]["pr_auc"] > base["ours"]["pr_auc"], (timing, r)
-            assert on["confirmed"] >= 1 and on["confirmed_correct"] == on["confirmed"], (timing, r)
+            assert on["confirmed_correct"] == on["confirmed"], (timing, r)  # no wrong cross loop
+        assert on_res["radii"]["3"]["confirmed"] >= (1 if timing == "final" else 0)
+    # the appearance-only filter confirms a wrong place in live timing on this world
+    assert off_res["radii"]["3"]["confirmed_correct"] < off_res["radii"]["3"]["confirmed"]
+
+
+def test_with_verification_every_cross_loop_event_rests_on_a_strong_registration(fleet) -> None:
+    """A cross loop hypothesis opens and is confirmed only at frames whose registration against ugv1's
+    scans scored >= confirm_min_score and named that node; appearance alone opens nothing."""
+    fa, fb, oa, ob = fleet
+    cfg = CrossLocConfig()
+    loc = CrossVehicleLocalizer(cfg)
+    model = next(o.model for o in reversed(oa) if o.model is not None)  # ugv1's final map
+    loc.update_foreign_map("ugv1", model, [o.label for o in oa], fa)
+    kinds = []
+    for f, o in zip(fb, ob, strict=True):
+        belief, events = loc.step(f, o.label)
+        ver = loc.last_verification
+        assert ver is not None and ver.seq == f.seq
+        for e in events:
+            kinds.append(e.kind)
+            if e.kind in ("opened", "confirmed"):
+                assert ver.score >= cfg.confirm_min_score and e.matched_node == ver.node_id, e
+                assert belief.hypothesis == ("open" if e.kind == "opened" else "confirmed")
+    assert "confirmed" in kinds
+    assert loc.verifier is not None and loc.verifier.n_stored == len(fa)
 
 
 def test_cross_verifier_stores_the_peers_scans_whatever_order_frames_and_labels_arrive(fleet) -> None:
@@ -165,34 +190,6 @@ def test_cross_verifier_stores_the_peers_scans_whatever_order_frames_and_labels_
         CrossVerifier().add_peer_frame(dataclasses.replace(fa[0], ranges_m=fa[0].ranges_m[None]))
     with pytest.raises(InputError, match="node_id=-1"):
         CrossVerifier().add_peer_label(dataclasses.replace(oa[0].label, node_id=-1))
-
-
-def test_confirmation_gate_holds_a_cross_loop_until_a_registration_names_its_node() -> None:
-    from hiermap.fleet.gate import ConfirmationGate
-    from hiermap.types import NO_NODE, LoopEvent, Verification
-
-    def ver(seq: int, node: int = NO_NODE, score: float = 0.0) -> Verification:
-        return Verification(seq=seq, node_id=node, submap_id=node // 3 if node >= 0 else NO_NODE, score=score)
-
-    opened = LoopEvent(1, "opened", 10, 4, 1, 0.6, "ugv1")
-    confirmed = LoopEvent(5, "confirmed", 11, 5, 1, 0.7, "ugv1")
-    gate = ConfirmationGate(5.0, 1)
-    assert gate.step(1, 10, "open", 4, 1, (opened,), ver(1, 4, 1.0)) == ("open", (opened,))
-    # the tracker confirms, but the only good registration is elsewhere (node 9): held, reported open
-    assert gate.step(5, 11, "confirmed", 5, 1, (confirmed,), ver(5, 9, 30.0)) == ("open", ())
-    # a registration of a chain neighbour of the hypothesis node releases it, naming the registered node
-    assert gate.step(6, 11, "confirmed", 5, 1, (), ver(6, 6, 6.0)) == (
-        "confirmed", (LoopEvent(6, "confirmed", 11, 6, 2, 0.7, "ugv1"),))
-    # held, then the tracker drops the hypothesis: it ends rejected
-    gate = ConfirmationGate(5.0, 1)
-    gate.step(1, 10, "open", 4, 1, (opened,), ver(1))
-    assert gate.step(5, 11, "confirmed", 5, 1, (confirmed,), ver(5, 5, 4.9)) == ("open", ())  # below 5
-    state, events = gate.step(9, 12, "none", NO_NODE, NO_NODE, (), ver(9, 5, 20.0))
-    assert state == "none" and events == (LoopEvent(9, "rejected", 12, 5, 1, 0.7, "ugv1"),)
-    # verified while open: the tracker's confirmation passes unchanged
-    gate = ConfirmationGate(5.0, 1)
-    gate.step(1, 10, "open", 4, 1, (opened,), ver(1, 4, 8.0))
-    assert gate.step(5, 11, "confirmed", 5, 1, (confirmed,), ver(5)) == ("confirmed", (confirmed,))
 
 
 def test_node_correct_counts_a_node_right_only_when_it_holds_a_near_frame() -> None:

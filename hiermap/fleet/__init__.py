@@ -4,8 +4,7 @@ and the merged map of several vehicles in the image frame."""
 
 from hiermap.fleet.config import CrossLocConfig
 from hiermap.fleet.foreign import ForeignMap
-from hiermap.fleet.gate import ConfirmationGate
 from hiermap.fleet.localizer import CrossVehicleLocalizer
 from hiermap.fleet.verify import CrossVerifier
 
-__all__ = ["ConfirmationGate", "CrossLocConfig", "CrossVehicleLocalizer", "CrossVerifier", "ForeignMap"]
+__all__ = ["CrossLocConfig", "CrossVehicleLocalizer", "CrossVerifier", "ForeignMap"]

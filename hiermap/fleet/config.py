@@ -10,9 +10,10 @@ whole foreign map's PCA density (eq 3.5 background) plus `unmapped_offset`. The 
 (`hiermap.fleet.verify`, the parameters of a vehicle's own verification, `hiermap.verify`, reused;
 `exclusion_m` has no meaning across vehicles and is not used); `verify.enabled=False` is the
 appearance-only localizer. With it on, a registration scoring at least `verified_min_score` makes the
-cross belief name the verified node, ranked above every unverified claim, and a cross loop is
-confirmed only after a registration of at least `confirm_min_score` (`hiermap.fleet.gate`). Both
-thresholds were chosen on the bundled fleet recording and the 600 m seed-0 world (docs/fleet.md).
+cross belief name the verified node, ranked above every unverified claim, and cross loops are
+tracked on the verified claims alone (score >= `confirm_min_score`, confirmed after
+`verified_confirm_m` of them). The thresholds were chosen on the bundled fleet recording and the
+600 m seed-0 world, checked on seed 1 (docs/fleet.md).
 """
 
 from __future__ import annotations
@@ -53,5 +54,8 @@ class CrossLocConfig(BaseModel):
     verified_min_score: float = Field(3.0, ge=0, description="ICP score from which the cross belief names "
                                       "the verified node with confidence 0.5 + 0.5·score·rms_floor_m (above "
                                       "every unverified claim, whose confidence is halved)")
-    confirm_min_score: float = Field(5.0, ge=0, description="ICP score a verification naming the "
-                                     "hypothesis node must reach before a cross loop is confirmed")
+    confirm_min_score: float = Field(5.0, ge=0, description="ICP score from which a verified claim counts "
+                                     "for the cross loop hypotheses (opens one, supports it)")
+    verified_confirm_m: float = Field(5.0, ge=0, description="travel on frames whose registration (score >= "
+                                      "confirm_min_score) names the hypothesis node that confirms a cross "
+                                      "loop (verify on; confirm_m is the appearance-only tracker's)")

@@ -21,8 +21,11 @@ States: T^0 ("not in the other vehicle's map") and the foreign vehicle's candida
    `add_foreign_frame`). A registration with score >= `verified_min_score` makes the belief name the
    verified node with confidence 0.5 + 0.5·score·rms_floor_m (in [0.5, 1]); otherwise the filter's
    claim stays with half its confidence (in [0, 0.5]): verified claims rank above every appearance-
-   only one. A cross loop is confirmed only after a registration of the hypothesis node with score >=
-   `confirm_min_score` (`hiermap.fleet.gate`).
+   only one. Cross loops then come from the hypothesis tracker (`HypothesisTracker`, reused) fed
+   with the VERIFIED claims only — the registered node when its score >= `confirm_min_score`, else
+   no claim: opened at the first such frame, confirmed after `verified_confirm_m` of such frames
+   naming the hypothesis node (± `consistency_nodes`), rejected after `reject_m` without; the
+   appearance tracker above then only shapes the support factor of the unverified confidence.
 
 A newer foreign model/labels may arrive between any two frames; new foreign nodes enter with zero mass.
 Deterministic: the same frames, labels and foreign map updates in the same order give the same output.
@@ -43,7 +46,6 @@ from hiermap.eigenspace import Eigenspace, EigenspaceConfig
 from hiermap.errors import InputError
 from hiermap.fleet.config import CrossLocConfig
 from hiermap.fleet.foreign import ForeignMap
-from hiermap.fleet.gate import ConfirmationGate
 from hiermap.fleet.verify import CrossVerifier
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, EigenModel, Frame, Label, LoopEvent, Verification
@@ -67,7 +69,9 @@ class CrossVehicleLocalizer:
         self._hyp = HypothesisTracker(HypothesisParams(cfg.open_threshold, cfg.hold_threshold, cfg.confirm_m,
                                                        cfg.reject_m, cfg.consistency_nodes))
         self.verifier = CrossVerifier(cfg.verify) if cfg.verify.enabled else None
-        self._gate = ConfirmationGate(cfg.confirm_min_score, cfg.consistency_nodes)
+        # cross loops with verification: D's tracker fed with the verified claims only (see _verified)
+        self._vhyp = HypothesisTracker(HypothesisParams(0.0, 0.0, cfg.verified_confirm_m, cfg.reject_m,
+                                                        cfg.consistency_nodes))
         self.last_verification: Verification | None = None  # of the last step (None: verify off)
 
     # ---- the foreign map ---------------------------------------------------------------------------
@@ -174,15 +178,27 @@ class CrossVehicleLocalizer:
             return belief, events
         ver = self.verifier.step(frame, belief)
         self.last_verification = ver
-        state, events = self._gate.step(int(label.seq), label.node_id, state, hnode, self._hyp.submap,
-                                        events, ver)
+        return self._verified(belief, ver, label, step_m, n)
+
+    def _verified(self, belief: Belief, ver: Verification, label: Label, step_m: float, n: int
+                  ) -> tuple[Belief, tuple[LoopEvent, ...]]:
+        """The belief and cross loop events given this frame's verification (verify on)."""
+        cfg, p = self.cfg, self._p
+        vconf = 0.5 + 0.5 * min(1.0, float(ver.score) * cfg.verify.rms_floor_m)
+        strong = ver.node_id >= 0 and ver.score >= cfg.confirm_min_score
+        state, hnode, events = self._vhyp.step(int(label.seq), label.node_id,
+                                               int(ver.node_id) if strong else NO_NODE,
+                                               int(ver.submap_id) if strong else NO_NODE,
+                                               vconf if strong else 0.0, step_m)
+        peer = self.foreign.vehicle if self.foreign is not None else ""
+        events = tuple(dataclasses.replace(e, matched_vehicle=peer) for e in events)
         if ver.node_id >= 0 and ver.score >= cfg.verified_min_score:
             # a verified claim (the MAP node, a chain neighbour or a global match) ranks above every
             # appearance-only one: confidence in [0.5, 1] by the ICP score (max 1 / rms_floor_m)
             vprob = float(p[1 + ver.node_id]) if ver.node_id < n else 0.0
-            vconf = 0.5 + 0.5 * min(1.0, float(ver.score) * cfg.verify.rms_floor_m)
             belief = dataclasses.replace(belief, node_id=int(ver.node_id), submap_id=int(ver.submap_id),
-                                         prob=vprob, relocalized=True, hypothesis=state, confidence=vconf)
+                                         prob=vprob, relocalized=True, confidence=vconf)
         else:  # not verified: the filter's claim, its confidence in [0, 0.5]
-            belief = dataclasses.replace(belief, hypothesis=state, confidence=0.5 * belief.confidence)
+            belief = dataclasses.replace(belief, confidence=0.5 * belief.confidence)
+        belief = dataclasses.replace(belief, hypothesis=state, hypothesis_node=hnode)
         return belief, events
