@@ -14,7 +14,10 @@ registration — here against the scans the PEER recorded:
    search, `global_frames` G) also the G peer frames nearest in appearance anywhere. No exclusion
    window: the peer's map is not this vehicle's own recent past (`exclusion_m` is not used);
 3. **registration**: the own scan against all candidates in one ICP batch
-   (`hiermap.verify.register.register_best`); the best registration names the verified peer node;
+   (`hiermap.verify.register.register_top`: the best, or the `refine_top` best distinct frames); with
+   `freespace_power` > 0 each score is also multiplied by the free-space consistency of the two
+   scans (`hiermap.verify.freespace`, profiles stored with the peer's scans); the registration with
+   the highest confidence names the verified peer node — the switches of a vehicle's own verifier;
 4. **confidence**: score, or score × the prior of the named node (the cross posterior, floored at
    `global_prior` with the global search, `global_confidence`), or × the filter's confidence.
 
@@ -24,12 +27,15 @@ same peer frames/labels and own frames in the same order give the same output.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from hiermap.errors import InputError
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
-from hiermap.verify.register import register_best
+from hiermap.verify.freespace import erode, freespace_factor, freespace_violations, polar_profile
+from hiermap.verify.register import Registration, register_top
 from hiermap.verify.store import ScanStore, descriptor, points
 
 NO_EXCLUSION_M = np.inf  # every stored peer frame is a candidate
@@ -42,7 +48,7 @@ class CrossVerifier:
         self.cfg = cfg
         self.store = ScanStore(cfg)
         self._stored: set[int] = set()
-        self._frames: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # seq -> (desc, pts) awaiting a label
+        self._frames: dict[int, tuple] = {}  # seq -> (desc, pts, profile) awaiting a label
         self._labels: dict[int, Label] = {}  # seq -> label awaiting its frame
         self._node_submap: dict[int, int] = {}
 
@@ -57,7 +63,7 @@ class CrossVerifier:
                              f"{np.asarray(frame.ranges_m).shape}")
         cfg = self.cfg
         item = (descriptor(frame, cfg.descriptor_size, cfg.descriptor_clip_m),
-                points(frame, cfg.max_stored_points, cfg.max_point_range_m))
+                points(frame, cfg.max_stored_points, cfg.max_point_range_m), self._profile(frame))
         label = self._labels.pop(seq, None)
         if label is None:
             self._frames[seq] = item
@@ -80,8 +86,14 @@ class CrossVerifier:
             self._store(label, *item)
         return True
 
-    def _store(self, label: Label, desc: np.ndarray, pts: np.ndarray) -> None:
-        self.store.add(int(label.seq), int(label.node_id), float(label.travelled_m), desc, pts)
+    def _profile(self, frame: Frame) -> np.ndarray | None:
+        cfg = self.cfg
+        if cfg.freespace_power <= 0:
+            return None
+        return polar_profile(frame, cfg.freespace_bins, cfg.freespace_no_return_m)
+
+    def _store(self, label: Label, desc: np.ndarray, pts: np.ndarray, profile: np.ndarray | None) -> None:
+        self.store.add(int(label.seq), int(label.node_id), float(label.travelled_m), desc, pts, profile)
         self._stored.add(int(label.seq))
         self._node_submap.setdefault(int(label.node_id), int(label.submap_id))
 
@@ -116,21 +128,43 @@ class CrossVerifier:
                 idx.append(i)
                 prior.append(cfg.global_prior if cfg.global_confidence == "fixed"
                              else max(post.get(node, 0.0), cfg.global_prior))
-        reg = register_best(src, [self.store.points_of(i) for i in idx], cfg,
-                            [self.store.normals_of(i) for i in idx]) if idx else None
+        regs = register_top(src, [self.store.points_of(i) for i in idx], cfg,
+                            [self.store.normals_of(i) for i in idx], cfg.refine_top) if idx else []
+        reg, conf = self._pick(regs, idx, prior, frame, belief)
         if reg is None:
             return Verification(seq=seq)
         i = idx[reg.index]
         node = self.store.node_of(i)
-        conf = reg.score
-        if cfg.confidence == "score_x_prob":
-            conf *= prior[reg.index]
-        elif cfg.confidence == "score_x_conf":
-            conf *= float(belief.confidence)
         return Verification(seq=seq, node_id=node, submap_id=self._node_submap.get(node, NO_NODE),
                             matched_seq=self.store.seqs[i], T_matched_scan=reg.pose,
                             inlier_ratio=reg.inlier_ratio, rms_m=reg.rms_m, score=reg.score,
                             confidence=float(conf))
+
+    def _pick(self, regs: list[Registration], idx: list[int], prior: list[float], frame: Frame,
+              belief: Belief) -> tuple[Registration | None, float]:
+        """The registration of highest confidence (first wins ties), its score × the free-space factor
+        when on, and that confidence (as `hiermap.verify.Verifier` picks)."""
+        cfg = self.cfg
+        cur = self._profile(frame)
+        cur_er = erode(cur) if cur is not None else None
+        pts = points(frame, cfg.max_stored_points, cfg.max_point_range_m) if cur_er is not None else None
+        best: Registration | None = None
+        best_conf = -1.0
+        for reg in regs:
+            score = reg.score
+            prof = self.store.profile_of(idx[reg.index]) if cur_er is not None else None
+            if cur_er is not None and prof is not None and score > 0:
+                v_cur, v_tgt = freespace_violations(pts, cur_er, self.store.points_of(idx[reg.index]),
+                                                    erode(prof), reg.pose, cfg.freespace_margin_m)
+                score *= freespace_factor(v_cur, v_tgt, cfg.freespace_power)
+            conf = score
+            if cfg.confidence == "score_x_prob":
+                conf *= prior[reg.index]
+            elif cfg.confidence == "score_x_conf":
+                conf *= float(belief.confidence)
+            if conf > best_conf:
+                best, best_conf = replace(reg, score=float(score)), conf
+        return best, float(best_conf)
 
     def _claim_candidates(self, belief: Belief, desc: np.ndarray) -> tuple[list[int], list[float]]:
         """Stored peer frames of the filter's claim and the cross posterior of each one's claim."""
