@@ -6,7 +6,8 @@ inclusive), `?last=N`, and a plain `get` = the latest value. Each sample carries
 the previous seq published on that key (`-1` first): the chain `SeqJoiner` uses to detect losses
 and drops. Zenoh separates selector parameters with ';' (`&` is accepted too). A put made while
 the router is away is dropped by zenoh but stays in the journal (counted as `published_offline`);
-consumers fetch it back when they resync.
+consumers fetch it back when they resync. `Watermarks` follows those chains on the consumer side (per
+key, the newest seq held without a gap), so a resync can ask each key only for what is after it.
 """
 
 from __future__ import annotations
@@ -31,6 +32,33 @@ def prev_of(sample: zenoh.Sample) -> int | None:
         return int(att.to_bytes())
     except ValueError:
         return None
+
+
+class Watermarks:
+    """Per key, the newest seq up to which a consumer holds the key's chain unbroken (each sample's
+    `prev` link, see `Output.put`; -1 = nothing yet). A sample beyond a gap is remembered and linked
+    once the gap is filled. A consumer that lost samples re-fetches `key?from=<mark + 1>`."""
+
+    def __init__(self) -> None:
+        self.marks: dict[str, int] = {}
+        self._beyond: dict[str, dict[int, int]] = {}  # key -> prev -> seq of samples after a gap
+
+    def __bool__(self) -> bool:
+        return bool(self.marks)
+
+    def get(self, key: str) -> int:
+        return self.marks.get(key, -1)
+
+    def add(self, key: str, seq: int, prev: int) -> None:
+        """Record a held sample `seq` of `key` whose producer published `prev` before it."""
+        done = self.marks.get(key, -1)
+        if prev == done:
+            beyond = self._beyond.get(key)
+            while beyond and seq in beyond:
+                seq = beyond.pop(seq)
+            self.marks[key] = seq
+        elif seq > done:
+            self._beyond.setdefault(key, {})[prev] = seq
 
 
 def query_params(query: zenoh.Query) -> dict[str, str]:

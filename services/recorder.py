@@ -45,7 +45,7 @@ from schemas.keys import message_class_for_key
 from schemas.messages import Frame, GeoImage
 from schemas.recording_peek import peek
 from services.common import VehicleGuard
-from services.journal import parse_range, prev_of, query_params
+from services.journal import Watermarks, parse_range, prev_of, query_params
 from services.settings import ServiceSettings
 from services.stage import StageLogic, StageRuntime
 from services.wire import Invalid, WrongSchema
@@ -75,8 +75,7 @@ class RecorderStage(StageLogic):
         self.guard = VehicleGuard(settings.vehicle)
         self._classes: dict[str, tuple[str, type | None]] = {}  # key -> (suffix, class; None = not journaled)
         self._uav_base = f"{self.prefix}/uav/"
-        self.chain: dict[str, int] = {}  # key -> watermark (see _link); resyncs fetch from the next seq
-        self.links: dict[str, dict[int, int]] = {}  # key -> prev -> seq of samples beyond a gap
+        self.marks = Watermarks()  # per key, held with an unbroken chain up to; resyncs fetch from there
 
     # ---- intake (callback threads: lean, one lock) ----------------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> int | None:
@@ -156,21 +155,10 @@ class RecorderStage(StageLogic):
             if cls is Frame:
                 rt.diag.last_seq = max(rt.diag.last_seq, seq)
             if prev is not None:
-                self._link(key, seq, prev)
+                self.marks.add(key, seq, prev)
             if msg is not None:
                 self._journal(key, cls, payload, msg)
         return seq
-
-    def _link(self, key: str, seq: int, prev: int) -> None:
-        """Advance the key's watermark: the newest seq up to which its chain is unbroken (held)."""
-        done = self.chain.get(key, -1)
-        if prev == done:
-            links = self.links.get(key)
-            while links and seq in links:
-                seq = links.pop(seq)
-            self.chain[key] = seq
-        elif seq > done:  # beyond a gap: linked once the gap is filled
-            self.links.setdefault(key, {})[prev] = seq
 
     def _write(self, key: str, cls: type, payload: bytes, seq: int, stamp: float, msg: Any = None) -> None:
         if cls is Frame:
@@ -232,7 +220,7 @@ class RecorderStage(StageLogic):
         key with a gap instead of the whole journal again. Duplicates of what is held are dropped."""
         base = self.keys.base
         with self.lock:
-            known = bool(self.chain)
+            known = bool(self.marks)
         selectors = []
         if not known:
             selectors.append(f"{base}/**?from=0")
@@ -243,7 +231,7 @@ class RecorderStage(StageLogic):
                 if seq is not None:
                     newest[str(sample.key_expr)] = max(seq, newest.get(str(sample.key_expr), -1))
             with self.lock:
-                marks = {key: self.chain.get(key, -1) for key in newest}
+                marks = {key: self.marks.get(key) for key in newest}
             selectors += [f"{key}?from={marks[key] + 1}" for key, seq in newest.items() if seq > marks[key]]
         selectors.append(f"{self.keys.all_uav_images}?from=0")  # few, all at seq 0
         for sel in selectors:

@@ -252,7 +252,7 @@ def test_a_resync_fetches_each_key_from_its_watermark_not_the_whole_journal(offl
     )
     got = {(k, p) for k, by_seq in stage.store.items() for items in by_seq.values() for p, _e in items}
     assert got == {(k, p) for k, p, _e, _s in msgs}
-    assert stage.chain[FRAME] == LIMIT - 1 and stage.chain["hiermap/ugv1/belief"] == LIMIT - 1
+    assert stage.marks.get(FRAME) == LIMIT - 1 and stage.marks.get("hiermap/ugv1/belief") == LIMIT - 1
     journals.asked.clear()
     stage.resync(journals)  # nothing missing: the newest of each key only
     assert journals.asked == ["hiermap/ugv1/**?last=1", "hiermap/uav/*/image?from=0"]
@@ -285,3 +285,21 @@ def test_the_fast_mcap_add_message_writes_the_librarys_bytes(offline_run: Path, 
     fast, used = write(McapWriter)
     assert used == (mcap.__version__ in FAST_MCAP_VERSIONS)
     assert fast == write(Writer)[0] and len(fast) > 3 * (64 << 10)
+
+
+def test_watermarks_follow_the_chain_through_gaps_and_repeated_seqs() -> None:
+    from services.journal import Watermarks
+
+    w = Watermarks()
+    assert not w and w.get("k") == -1
+    w.add("k", 0, -1)
+    w.add("k", 0, -1)  # a second message at seq 0 (e.g. two loop events): same link
+    w.add("k", 3, 0)  # the producer skipped 1 and 2
+    assert w.get("k") == 3
+    w.add("k", 7, 5)  # 5 (after 3) is missing here: beyond the gap
+    w.add("k", 9, 7)
+    assert w.get("k") == 3
+    w.add("k", 5, 3)  # the gap is filled: linked through 7 and 9
+    assert w.get("k") == 9 and w.get("other") == -1
+    w.add("k", 2, 0)  # an old link (a restarted producer's other history): no effect
+    assert w.get("k") == 9 and bool(w)
