@@ -52,10 +52,10 @@ def _frame(seq: int, segs: np.ndarray, pose: np.ndarray) -> Frame:
                  odom_delta=np.zeros(3))
 
 
-def _label(seq: int, node: int, travelled_m: float) -> Label:
+def _label(seq: int, node: int, travelled_m: float, odom_heading_rad: float = 0.0) -> Label:
     return Label(seq=seq, submap_id=node // 4, node_id=node, submap_shift=False, node_shift=False,
                  shift_reason="", delta_app=0.0, delta_heading_rad=0.0, travelled_m=travelled_m,
-                 odom_pose=np.zeros(3))
+                 odom_pose=np.array([0.0, 0.0, odom_heading_rad]))
 
 
 def _belief(seq: int, node: int = NO_NODE, topk: tuple[int, ...] = (), prob: float = 0.9) -> Belief:
@@ -271,6 +271,10 @@ def test_store_stays_small() -> None:
     pts = [v.store.points_of(i) for i in range(20)]
     assert all(len(p) <= cfg.max_stored_points for p in pts)
     per_frame = cfg.max_stored_points * 2 * 4 + cfg.descriptor_size * 4
+    if cfg.freespace_power > 0:  # the polar profile, float16 per bin
+        prof = v.store.profile_of(0)
+        assert prof is not None and prof.dtype == np.float16 and prof.shape == (cfg.freespace_bins,)
+        per_frame += prof.nbytes
     assert per_frame * 100_000 < 0.5e9
 
 
@@ -374,3 +378,119 @@ def test_global_search_timing_runs_on_a_small_store() -> None:
 
     med, p99 = global_search_ms(n_frames=2000, n_queries=5)
     assert 0.0 < med <= p99
+
+
+# ---- free space, inlier spread, odometric heading ----------------------------------------------------
+def _aliased_corridor() -> np.ndarray:
+    """A 6 m wide corridor along x (walls y = ±3, end wall at x = 60) with a 0.4 m post on both walls every
+    5 m (any stretch registers onto any other 5 m multiple away) and one 3 m doorway at x = 21..24 in
+    the left wall onto a room (back wall y = 8): the only thing that tells x = 15 from x = 25 apart."""
+    segs = [(-5, -3, 60, -3), (60, -3, 60, 3), (-5, 3, 21, 3), (24, 3, 60, 3),
+            (21, 3, 21, 8), (24, 3, 24, 8), (14, 8, 32, 8)]
+    for x in range(0, 60, 5):
+        segs += [(x, -3, x, -2.6), (x, -2.6, x + 0.4, -2.6), (x + 0.4, -2.6, x + 0.4, -3),
+                 (x, 3, x, 2.6), (x, 2.6, x + 0.4, 2.6), (x + 0.4, 2.6, x + 0.4, 3)]
+    return np.asarray(segs, np.float64)
+
+
+def test_free_space_flags_the_aliased_corridor_stretch_not_the_true_match() -> None:
+    """The current scan at x = 15 sees through the doorway; registered onto the stretch at x = 25 (same
+    posts, identity pose) the stored wall there lies in that seen-through space. The true match (a
+    frame 0.3 m back, at its true relative pose) violates nothing."""
+    from hiermap.verify.freespace import erode, freespace_factor, freespace_violations, polar_profile
+    from hiermap.verify.store import points
+
+    segs = _aliased_corridor()
+    cur = _frame(2, segs, np.array([15.0, 0.0, 0.0]))
+    true_f = _frame(0, segs, np.array([14.7, 0.0, 0.0]))
+    alias_f = _frame(1, segs, np.array([25.0, 0.0, 0.0]))
+    cfg = VerifyConfig()
+    frames = {"cur": cur, "t": true_f, "a": alias_f}
+    er = {k: erode(polar_profile(f, cfg.freespace_bins)) for k, f in frames.items()}
+    p = {k: points(f, 180, 40.0) for k, f in frames.items()}
+    v_true = freespace_violations(p["cur"], er["cur"], p["t"], er["t"], np.array([0.3, 0.0, 0.0]), 0.5)
+    v_alias = freespace_violations(p["cur"], er["cur"], p["a"], er["a"], np.zeros(3), 0.5)
+    assert max(v_true) == 0.0
+    assert v_alias[1] > 0.03  # stored wall points where the current beams went through the doorway
+    assert freespace_factor(*v_alias, 8.0) < 0.8 * freespace_factor(*v_true, 8.0)
+    # the same through the Verifier: each stored frame alone, claimed by the filter
+    conf = {}
+    for name, f in (("true", true_f), ("alias", alias_f)):
+        for power in (0.0, 8.0):
+            v = Verifier(VerifyConfig(freespace_power=power, global_frames=0, heading_check=False,
+                                      spread_power=0.0))
+            _stored(v, [(f, 0, 0.0)])
+            out = v.step(cur, _label(2, 7, 50.0), _belief(2, node=0))
+            assert out.matched_seq == f.seq and out.inlier_ratio > 0.8  # both register well
+            conf[name, power] = out.confidence
+    assert conf["true", 8.0] == pytest.approx(conf["true", 0.0])
+    assert conf["alias", 8.0] < 0.8 * conf["alias", 0.0]
+    assert conf["alias", 8.0] < conf["true", 8.0]
+
+
+def test_free_space_profile_bins_and_unknown_beams() -> None:
+    from hiermap.verify.freespace import erode, polar_profile, violation_ratio
+
+    r = np.full(181, 5.0, np.float32)
+    r[90] = np.inf  # straight ahead: no return
+    f = Frame(seq=0, stamp_s=0.0, ranges_m=r, angle_min_rad=-np.pi / 2, angle_increment_rad=np.pi / 180,
+              max_range_m=30.0, odom_delta=np.zeros(3))
+    prof = polar_profile(f, 180)
+    assert prof.dtype == np.float16 and prof.shape == (180,)
+    assert np.count_nonzero(prof) == 91  # 2° bins over the front half; the back half is unknown
+    assert np.all(prof[prof > 0] == 5.0)
+    far = polar_profile(f, 180, no_return_m=50.0)  # capped at the sensor's max range
+    assert far.max() == 5.0  # the bin of the no-return beam also holds a 5 m beam (the minimum wins)
+    er = erode(prof)
+    inside = np.array([[2.0, 0.1], [1.0, -1.0]] * 6)  # 2 m and 1.4 m ahead: inside the 5 m free space
+    behind = np.array([[-2.0, 0.1]] * 12)  # the unknown back half: no evidence
+    assert violation_ratio(inside, er, 0.5) == 1.0
+    assert violation_ratio(behind, er, 0.5) == 0.0
+    assert violation_ratio(inside[:4], er, 0.5) == 0.0  # fewer than min_points known: no evidence
+    assert violation_ratio(np.array([[4.8, 0.0]] * 12), er, 0.5) == 0.0  # within the margin of the wall
+
+
+def test_a_small_matched_structure_is_down_weighted_by_its_spread() -> None:
+    """A corner seen from 1 m registers with a tiny RMS; its inlier spread (~1 m) is far below
+    spread_ref_m, so the score drops by (spread / ref)^power; a room-sized match keeps its score."""
+    from hiermap.verify.register import inlier_geometry, normals
+
+    corner = np.array([[0.0, -1.0, 1.0, -1.0], [1.0, -1.0, 1.0, 1.0]])
+    pose = np.array([0.0, 0.0, 0.0])
+    scores = {}
+    for power in (0.0, 1.5):
+        v = Verifier(VerifyConfig(spread_power=power, global_frames=0))
+        _stored(v, [(_frame(0, corner, pose), 0, 0.0)])
+        out = v.step(_frame(1, corner, pose + np.array([0.05, 0.02, 0.02])), _label(1, 7, 50.0),
+                     _belief(1, node=0))
+        scores[power] = out.score
+    pts = v.store.points_of(0)
+    c, spread = inlier_geometry(pts, pts, normals(pts)[0], np.zeros(3), 0.2)
+    want = float(np.sqrt(np.mean(np.sum((pts - pts.mean(axis=0)) ** 2, axis=1))))
+    assert spread == pytest.approx(want) and spread < 1.5 and c > 0.5
+    assert scores[1.5] == pytest.approx(scores[0.0] * (spread / 3.0) ** 1.5, rel=0.1)
+    room = {}
+    for power in (0.0, 1.5):
+        v = Verifier(VerifyConfig(spread_power=power, global_frames=0))
+        _stored(v, [(_frame(0, _world(1), POSE_A), 0, 0.0)])
+        room[power] = v.step(_frame(1, _world(1), POSE_A + np.array([0.1, 0.0, 0.0])), _label(1, 7, 50.0),
+                             _belief(1, node=0)).score
+    assert room[1.5] == pytest.approx(room[0.0])
+
+
+def test_a_registration_against_the_odometric_heading_is_down_weighted() -> None:
+    """Same scan, stored with an odometric heading π away (a corridor seen the opposite way registers with
+    a small rotation): factor ~0; 0.5 rad away (within heading_tol_rad): 1; π away after a long
+    travel (drift tolerance heading_drift_rad_per_m × travel): 1 again."""
+    segs = _world(1)
+    out = {}
+    for stored_heading, travelled in ((0.0, 50.0), (np.pi, 50.0), (0.5, 50.0), (np.pi, 500.0)):
+        for check in (False, True):
+            v = Verifier(VerifyConfig(heading_check=check, global_frames=0))
+            v.step(_frame(0, segs, POSE_A), _label(0, 0, 0.0, stored_heading), _belief(0))
+            out[stored_heading, travelled, check] = v.step(
+                _frame(1, segs, POSE_A + np.array([0.1, 0.0, 0.0])), _label(1, 7, travelled, 0.0),
+                _belief(1, node=0)).score
+    for key in ((0.0, 50.0), (0.5, 50.0), (np.pi, 500.0)):
+        assert out[(*key, True)] == pytest.approx(out[(*key, False)]) and out[(*key, False)] > 10
+    assert out[np.pi, 50.0, True] < 1e-3 * out[np.pi, 50.0, False]

@@ -72,3 +72,12 @@ class VerifyConfig(BaseModel):
     spread_power: float = Field(0.0, ge=0, description="score × min(1, spread / spread_ref_m)^power: "
                                 "down-weights registrations of a small structure (a corner seen from "
                                 "1 m); 0: off")
+    heading_check: bool = Field(False, description="score × odometric heading consistency: the "
+                                "registration's rotation against the two frames' dead-reckoned headings "
+                                "(a corridor seen the opposite way registers with a small rotation)")
+    heading_tol_rad: float = Field(0.75, ge=0, description="heading disagreement accepted at zero travel "
+                                   "between the two frames")
+    heading_drift_rad_per_m: float = Field(0.02, ge=0, description="accepted disagreement grows this much "
+                                           "per metre of odometric travel between the two frames (drift)")
+    heading_decay_rad: float = Field(0.3, gt=0, description="beyond the accepted disagreement d, the factor "
+                                     "is exp(−(excess / this)²)")

@@ -54,14 +54,16 @@ class ScanStore:
         self._node_frames: dict[int, list[int]] = {}
         self._node: list[int] = []
         self._prof: list[np.ndarray | None] = []
+        self._heading: list[float] = []
 
     def __len__(self) -> int:
         return len(self.seqs)
 
     def add(self, seq: int, node_id: int, travelled_m: float, desc: np.ndarray, pts: np.ndarray,
-            profile: np.ndarray | None = None) -> None:
+            profile: np.ndarray | None = None, odom_heading_rad: float = 0.0) -> None:
         """Append one frame (desc: (descriptor_size,), pts: (m, 2) metres, profile: (n_bins,) float16
-        polar profile of `hiermap.verify.freespace`, or None: not kept)."""
+        polar profile of `hiermap.verify.freespace`, or None: not kept; odom_heading_rad: the frame's
+        dead-reckoned heading, `Label.odom_pose[2]`)."""
         i = len(self.seqs)
         if i == len(self._desc):
             self._desc = np.concatenate([self._desc, np.zeros_like(self._desc)])
@@ -77,6 +79,7 @@ class ScanStore:
         self._node_frames.setdefault(int(node_id), []).append(i)
         self._node.append(int(node_id))
         self._prof.append(None if profile is None else np.asarray(profile, np.float16))
+        self._heading.append(float(odom_heading_rad))
 
     def nearest_of_node(self, node_id: int | list[int], desc: np.ndarray, max_travel_m: float,
                         k: int) -> list[int]:
@@ -117,6 +120,10 @@ class ScanStore:
     def normals_of(self, i: int) -> np.ndarray:
         """(m, 2) float64 unit normals of stored frame i's points (zero rows: no normal)."""
         return self._nrm[i].astype(np.float64)
+
+    def odom_heading_of(self, i: int) -> float:
+        """Dead-reckoned heading (rad) of stored frame i."""
+        return self._heading[i]
 
     def profile_of(self, i: int) -> np.ndarray | None:
         """(n_bins,) float16 polar profile of stored frame i (`hiermap.verify.freespace`); None: not kept."""

@@ -45,6 +45,7 @@ class Verifier:
         self._last_seq: int | None = None
         self._node_submap: dict[int, int] = {}
         self._cur_profile: np.ndarray | None = None
+        self._cur_odom = (0.0, 0.0)  # travelled_m, odometric heading of the frame being verified
 
     def _check(self, frame: Frame, label: Label, belief: Belief) -> None:
         seq = int(frame.seq)
@@ -73,8 +74,10 @@ class Verifier:
         max_travel_m = label.travelled_m - cfg.exclusion_m
         claim = bool(belief.relocalized and belief.node_id >= 0)
         if claim or cfg.global_frames > 0:
+            self._cur_odom = (float(label.travelled_m), float(np.asarray(label.odom_pose)[2]))
             ver = self._verify(belief, claim, max_travel_m, desc, pts)
-        self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts, prof)
+        self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts, prof,
+                       float(np.asarray(label.odom_pose)[2]))
         self._node_submap.setdefault(int(label.node_id), int(label.submap_id))
         return ver
 
@@ -140,8 +143,12 @@ class Verifier:
         if cfg.global_frames > 0:
             gi, go = self._global_candidates(belief, max_travel_m, desc, idx)
             idx, owner = idx + gi, owner + go
+        weight = None
+        if cfg.heading_check:
+            def weight(k: int, theta_rad: float) -> float:
+                return self._heading_factor(idx[k], theta_rad)
         regs = register_top(src, [self.store.points_of(i) for i in idx], cfg,
-                            [self.store.normals_of(i) for i in idx], cfg.refine_top) if idx else []
+                            [self.store.normals_of(i) for i in idx], cfg.refine_top, weight) if idx else []
         reg, conf = self._pick(regs, idx, owner, pts, belief)
         if reg is None:  # the named node has no usable stored frame outside the exclusion window
             if not claim:
@@ -156,6 +163,16 @@ class Verifier:
                             matched_seq=self.store.seqs[i], T_matched_scan=reg.pose,
                             inlier_ratio=reg.inlier_ratio, rms_m=reg.rms_m,
                             score=reg.score, confidence=float(conf))
+
+    def _heading_factor(self, i: int, theta_rad: float) -> float:
+        """exp(−(max(0, e − d) / heading_decay_rad)²): e = |wrap(odometric heading change from stored
+        frame i to the current frame − the registration's rotation)|, d = heading_tol_rad +
+        heading_drift_rad_per_m × the odometric travel between them."""
+        cfg = self.cfg
+        travel_m, heading = self._cur_odom
+        e = abs((heading - self.store.odom_heading_of(i) - theta_rad + np.pi) % (2.0 * np.pi) - np.pi)
+        d = cfg.heading_tol_rad + cfg.heading_drift_rad_per_m * max(0.0, travel_m - self.store.travelled_m[i])
+        return float(np.exp(-(max(0.0, e - d) / cfg.heading_decay_rad) ** 2))
 
     def _pick(self, regs: list[Registration], idx: list[int], owner: list[tuple[int, float]],
               pts: np.ndarray, belief: Belief) -> tuple[Registration | None, float]:
@@ -172,6 +189,8 @@ class Verifier:
                 v_cur, v_tgt = freespace_violations(pts, cur_er, self.store.points_of(idx[reg.index]),
                                                     erode(prof), reg.pose, cfg.freespace_margin_m)
                 score *= freespace_factor(v_cur, v_tgt, cfg.freespace_power)
+            if cfg.heading_check and score > 0:
+                score *= self._heading_factor(idx[reg.index], float(reg.pose[2]))
             conf = score
             if cfg.confidence == "score_x_prob":
                 conf *= owner[reg.index][1]
