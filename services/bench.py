@@ -191,6 +191,79 @@ def verify_table(thr: dict[str, float], lat: dict[str, float], hz: float) -> Any
     return table
 
 
+HOPS = (  # (row, from (service, event), to (service, event)) along frame -> belief
+    ("transport ingest → segmentation", ("ingest", "put:frame"), ("segmentation", "recv:frame")),
+    ("segmentation: hand-off + decode", ("segmentation", "recv:frame"), ("segmentation", "p0")),
+    ("segmentation: process()", ("segmentation", "p0"), ("segmentation", "p1")),
+    ("segmentation: encode + put", ("segmentation", "p1"), ("segmentation", "put:label")),
+    ("transport segmentation → eigenspace", ("segmentation", "put:label"), ("eigenspace", "recv:label")),
+    ("eigenspace: hand-off + decode", ("eigenspace", "recv:label"), ("eigenspace", "p0")),
+    ("eigenspace: process()", ("eigenspace", "p0"), ("eigenspace", "p1")),
+    ("eigenspace: encode + put", ("eigenspace", "p1"), ("eigenspace", "put:eigenframe")),
+    ("transport eigenspace → bayes", ("eigenspace", "put:eigenframe"), ("bayes", "recv:eigenframe")),
+    ("bayes: hand-off + decode", ("bayes", "recv:eigenframe"), ("bayes", "p0")),
+    ("bayes: process()", ("bayes", "p0"), ("bayes", "p1")),
+    ("bayes: encode + put", ("bayes", "p1"), ("bayes", "put:belief")),
+    ("transport bayes → ingest", ("bayes", "put:belief"), ("ingest", "belief")),
+)
+
+
+def hop_breakdown(trace_dir: str, vehicle: str = "ugv1") -> list[tuple[str, float, float, int]]:
+    """Per hop of `HOPS`: (row, p50 ms, p90 ms, frames) from the `HopTrace` files of one run (the
+    first time each event was seen per seq), plus the end-to-end row ingest put → belief."""
+    from pathlib import Path
+
+    first: dict[tuple[str, str, int], float] = {}
+    for path in sorted(Path(trace_dir).glob(f"{vehicle}-*.json")):
+        service = path.name[len(vehicle) + 1 :].rsplit("-", 1)[0]
+        for event, seq, t in json.loads(path.read_text()):
+            first.setdefault((service, event, seq), t)
+    seqs = sorted(seq for (service, event, seq) in first if (service, event) == ("ingest", "belief"))
+
+    def row(name: str, a: tuple[str, str], b: tuple[str, str]) -> tuple[str, float, float, int]:
+        ms = sorted(
+            (first[(*b, s)] - first[(*a, s)]) * 1e3 for s in seqs if (*a, s) in first and (*b, s) in first
+        )
+        if not ms:
+            return name, float("nan"), float("nan"), 0
+        return name, ms[len(ms) // 2], ms[min(len(ms) - 1, int(0.9 * len(ms)))], len(ms)
+
+    rows = [row(name, a, b) for name, a, b in HOPS]
+    rows.append(row("end to end (ingest put → belief)", ("ingest", "put:frame"), ("ingest", "belief")))
+    return rows
+
+
+def run_hops(recording: str, hz: float = 75.0, frames: int = 600, as_json: bool = False) -> list[Any]:
+    """Where the frame → belief latency goes: a replay at `hz` with every service recording
+    `HopTrace` timestamps (`HIERMAP_TRACE_DIR`), then p50 / p90 per hop (transport between two
+    processes, hand-off from the subscriber callback to the main loop + decode, `process()`, encode +
+    journal + put)."""
+    import os
+    import tempfile
+
+    from rich.console import Console
+    from rich.table import Table
+
+    with tempfile.TemporaryDirectory(prefix="hiermap-hops-") as trace_dir:
+        os.environ["HIERMAP_TRACE_DIR"] = trace_dir  # the launcher passes it on to every child
+        try:
+            lat = distributed(recording, ["--hz", str(hz), "--limit", str(frames)])
+        finally:
+            del os.environ["HIERMAP_TRACE_DIR"]
+        rows = hop_breakdown(trace_dir)
+    if as_json:
+        print(json.dumps({"latency": lat, "hops": rows}, indent=1))
+        return rows
+    table = Table(title=f"frame → belief latency by hop — {recording} at {hz:g} Hz (ms)")
+    for col in ("hop", "p50", "p90", "frames"):
+        table.add_column(col, justify="left" if col == "hop" else "right")
+    for name, p50, p90, n in rows:
+        table.add_row(name, f"{p50:.3f}", f"{p90:.3f}", str(n))
+    table.add_row("sum of the hop medians", f"{sum(r[1] for r in rows[:-1]):.3f}", "", "")
+    Console().print(table)
+    return rows
+
+
 def fleet_load(
     recording: str, vehicles: list[str], limit: int | None = None, timeout_s: float = 900.0
 ) -> dict:
@@ -257,3 +330,13 @@ def print_fleet_load(result: dict, as_json: bool = False) -> None:
                       f"{p['fps']:.0f}")
     table.add_row("all", "", "", str(result["lost"]), "", f"{result['aggregate_fps']:.0f}")
     Console().print(table)
+
+
+if __name__ == "__main__":  # python -m services.bench hops RECORDING [HZ] [FRAMES]
+    if len(sys.argv) < 3 or sys.argv[1] != "hops":
+        sys.exit("usage: python -m services.bench hops RECORDING [HZ] [FRAMES]")
+    run_hops(
+        sys.argv[2],
+        hz=float(sys.argv[3]) if len(sys.argv) > 3 else 75.0,
+        frames=int(sys.argv[4]) if len(sys.argv) > 4 else 600,
+    )

@@ -4,11 +4,15 @@
 runner (`--pipeline-config FILE`, YAML or JSON; no file = the defaults). `VehicleGuard` is the
 stage-side part of input validation that the codec cannot do alone: the message's `vehicle` must be
 the one this process serves, and a frame stream keeps one beam count (the first accepted frame's).
+`HopTrace` records per-seq timestamps for the latency breakdown of `services.bench.hops` (off
+unless `HIERMAP_TRACE_DIR` is set).
 """
 
 from __future__ import annotations
 
 import json
+import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +39,29 @@ def load_pipeline_config(path: str | None) -> Any:
         return PipelineConfig.model_validate(data)
     except Exception as exc:
         raise ConfigError(f"pipeline config {path!r} is invalid: {exc}") from None
+
+
+class HopTrace:
+    """Monotonic timestamps (one clock for every process of the machine) of one service's events per
+    seq: `recv:<stream>` (the subscriber callback got the part), `p0` / `p1` (around `process()`),
+    `put:<stream>` (after the output's put), and in the ingest `put:frame` and `belief` (received).
+    Kept in memory and written as JSON to `$HIERMAP_TRACE_DIR/<vehicle>-<service>-<pid>.json` when
+    the service stops; `from_env` returns None when the variable is unset (the default: no cost)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.events: list[tuple[str, int, float]] = []
+
+    @classmethod
+    def from_env(cls, vehicle: str, service: str) -> HopTrace | None:
+        where = os.environ.get("HIERMAP_TRACE_DIR")
+        return cls(Path(where) / f"{vehicle}-{service}-{os.getpid()}.json") if where else None
+
+    def mark(self, event: str, seq: int, t: float | None = None) -> None:
+        self.events.append((event, seq, time.monotonic() if t is None else t))
+
+    def dump(self) -> None:
+        self.path.write_text(json.dumps(self.events))
 
 
 def _signature(msg: Any) -> tuple[int, ...] | None:

@@ -32,6 +32,7 @@ from hiermap.errors import InputError
 from schemas import codec
 from schemas import messages as m
 from services import wire
+from services.common import HopTrace
 from services.settings import ServiceSettings
 from services.stage import StageLogic, StageRuntime
 
@@ -133,6 +134,7 @@ class IngestStage(StageLogic):
         self.published = 0
         self.done = False
         self.rejected: dict[str, int] = {}
+        self.trace: HopTrace | None = None  # the runtime's (set in setup; HIERMAP_TRACE_DIR)
 
     def outputs(self) -> dict[str, str]:
         return {"frame": self.keys.frame}
@@ -150,6 +152,9 @@ class IngestStage(StageLogic):
             self._reject(exc, "belief")
             return
         now = time.monotonic()
+        trace = self.trace
+        if trace is not None:
+            trace.mark("belief", seq, now)
         with self.cond:
             t = self.sent_at.pop(seq, None)
             if t is not None:
@@ -201,6 +206,7 @@ class IngestStage(StageLogic):
     def setup(self, runtime: StageRuntime) -> None:
         assert runtime.session is not None
         self.runtime = runtime
+        self.trace = runtime.trace
         self._sub = runtime.session.declare_subscriber(self.keys.belief, self._on_belief)
         self._skip_sub = runtime.session.declare_subscriber(self.keys.skip_all, self._on_skip)
         self.resync(runtime)
@@ -253,6 +259,8 @@ class IngestStage(StageLogic):
                     if frame.seq > self.acked:
                         self.sent_at[frame.seq] = time.monotonic()
                 out.put(frame.seq, self.payloads[i], encoding)
+                if self.trace is not None:
+                    self.trace.mark("put:frame", frame.seq)
                 self.published += 1
             with self.cond:
                 while self._done_count() < len(self.seqs) and not self.runtime.stop.is_set():

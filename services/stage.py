@@ -38,6 +38,7 @@ import zenoh
 
 from hiermap.errors import HiermapError, InputError
 from services import wire
+from services.common import HopTrace
 from services.diag import Diag, diag_message
 from services.join import SeqJoiner
 from services.journal import BLOCK, RELIABLE, Output, parse_range, prev_of, query_params
@@ -149,6 +150,7 @@ class StageRuntime:
         self._retries = 0
         self._confirm_at: float | None = None
         self._gone: set[str] = set()  # liveliness tokens seen going away (zenoh callback thread)
+        self.trace = HopTrace.from_env(settings.vehicle, logic.name)  # None unless HIERMAP_TRACE_DIR
 
     # ---- lifecycle -------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -190,6 +192,8 @@ class StageRuntime:
                 self.logic.idle(self)
                 self.publish_diag()
                 self.logic.close()
+                if self.trace is not None:
+                    self.trace.dump()
                 token.undeclare()
                 for sub in subs:
                     sub.undeclare()
@@ -401,17 +405,24 @@ class StageRuntime:
         seq = int(msg.seq)
         if self.joiner.add(stream, seq, msg, prev):
             self._recv_time.setdefault(seq, t_recv)
+            if self.trace is not None:
+                self.trace.mark(f"recv:{stream}", seq, t_recv)
             return True
         return False
 
     def _drain_ready(self) -> None:
+        trace = self.trace
         for seq, parts in self.joiner.pop_ready():
+            if trace is not None:
+                trace.mark("p0", seq)
             try:
                 outs = self.logic.process(seq, parts)
             except HiermapError as exc:
                 self.diag.reject("stage", f"{type(exc).__name__}: {exc}", str(seq))
                 self._publish_skip(seq, parts, "stage")
                 outs = []
+            if trace is not None:
+                trace.mark("p1", seq)
             self._publish_all(outs)
             self.diag.processed += 1
             self.diag.last_seq = seq
@@ -447,7 +458,10 @@ class StageRuntime:
     def _publish_all(self, outs: list[tuple[str, Any]]) -> None:
         for stream, msg in outs:
             payload, encoding = wire.encode(msg)
-            self.outputs[stream].put(int(getattr(msg, "seq", 0)), payload, encoding)
+            seq = int(getattr(msg, "seq", 0))
+            self.outputs[stream].put(seq, payload, encoding)
+            if self.trace is not None:
+                self.trace.mark(f"put:{stream}", seq)
 
     # ---- diagnostics ---------------------------------------------------------------------------
     def _maybe_diag(self) -> None:

@@ -3,6 +3,7 @@ checks, selector parameters, size guards; and one-line CLI errors."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -285,3 +286,45 @@ def test_verify_stage_adapter_equals_the_pipeline_and_stays_quiet_when_disabled(
     assert stage.belief_seq == frames[-1].seq and quiet.enabled is False
     with pytest.raises(InputError, match="ugv9"):  # another vehicle's belief
         stage.validate("belief", m.Belief.from_core(outs[0].belief, vehicle="ugv9"))
+
+
+def test_hop_trace_is_off_by_default_and_dumps_its_events(tmp_path, monkeypatch) -> None:
+    from services.common import HopTrace
+
+    monkeypatch.delenv("HIERMAP_TRACE_DIR", raising=False)
+    assert HopTrace.from_env("ugv1", "bayes") is None
+    monkeypatch.setenv("HIERMAP_TRACE_DIR", str(tmp_path))
+    trace = HopTrace.from_env("ugv1", "bayes")
+    assert trace is not None
+    trace.mark("p0", 3, 1.5)
+    trace.mark("p1", 3)
+    trace.dump()
+    (path,) = tmp_path.glob("ugv1-bayes-*.json")
+    events = json.loads(path.read_text())
+    assert events[0] == ["p0", 3, 1.5] and events[1][:2] == ["p1", 3] and events[1][2] > 0
+
+
+def test_hop_breakdown_reads_the_traces_of_every_service(tmp_path) -> None:
+    """Synthetic traces with known gaps: every hop's median comes out, and the end-to-end row is
+    the sum of the hops; a seq without a belief is left out, the first copy of an event counts."""
+    from services.bench import HOPS, hop_breakdown
+
+    events: dict[str, list[tuple[str, int, float]]] = {}
+    for seq in range(5):
+        t = 100.0 + seq
+        for k, (_, a, b) in enumerate(HOPS):
+            if k == 0:
+                events.setdefault(a[0], []).append((a[1], seq, t))
+            t += (k + 1) * 1e-4  # hop k takes (k + 1) * 0.1 ms
+            if seq == 4 and b == ("ingest", "belief"):
+                continue  # no belief for seq 4
+            events.setdefault(b[0], []).append((b[1], seq, t))
+            events[b[0]].append((b[1], seq, t + 1.0))  # a later duplicate (a republished seq)
+    for service, evs in events.items():
+        (tmp_path / f"ugv1-{service}-1.json").write_text(json.dumps(evs))
+    (tmp_path / "ugv2-bayes-9.json").write_text(json.dumps([["p0", 0, 0.0]]))  # another vehicle
+    rows = hop_breakdown(str(tmp_path))
+    assert [r[0] for r in rows[:-1]] == [h[0] for h in HOPS]
+    for k, (_, p50, p90, n) in enumerate(rows[:-1]):
+        assert n == 4 and p50 == pytest.approx((k + 1) * 0.1) and p90 == pytest.approx(p50)
+    assert rows[-1][1] == pytest.approx(sum(r[1] for r in rows[:-1]))
