@@ -56,16 +56,11 @@ EVD_MAX_DIM = 300  # up to this d the full divide-and-conquer eigh is faster tha
 
 
 def top_eigh(C_lower: np.ndarray, lam: int) -> tuple[np.ndarray, np.ndarray]:
-    """The λ largest eigenpairs of a symmetric (d, d) matrix of which only the lower triangle is read
-    (Fortran order; overwritten): ascending eigenvalues (λ,) and eigenvectors (d, λ).
-
-    LAPACK's subset driver (`evx`: tridiagonalise, bisection, inverse iteration) spends most of its
-    time on the λ eigenvectors of the tridiagonal matrix; the full divide-and-conquer driver (`evd`)
-    computes all d of them faster while d is small (one thread, this machine: d = 180 2.3 vs 3.9 ms,
-    d = 240 4.5 vs 6.0 ms, d = 361 11.0 vs 10.8 ms; `docs/services.md` § Performance). Both are exact
-    to round-off; a tie in the spectrum (fewer frames than λ, the first rebuild) is resolved by LAPACK
-    deterministically for a given d.
-    """
+    """The λ largest eigenpairs of a symmetric (d, d) matrix, lower triangle read (Fortran order;
+    overwritten): ascending eigenvalues (λ,), eigenvectors (d, λ). The subset driver (`evx`) spends
+    most of its time on the tridiagonal's eigenvectors; divide and conquer (`evd`, all d) is faster
+    while d is small (d = 180: 2.3 vs 3.9 ms; 361: 11.0 vs 10.8; docs/services.md § Performance).
+    Exact to round-off; ties (fewer frames than λ) get a deterministic basis for a given d."""
     d = C_lower.shape[0]
     if d <= EVD_MAX_DIM:
         evals, U = scipy.linalg.eigh(C_lower, lower=True, overwrite_a=True, driver="evd")
