@@ -57,9 +57,10 @@ class VerifyConfig(BaseModel):
     refine_top: int = Field(1, ge=1, description="distinct candidate frames refined after the coarse pass "
                             "(best by inlier ratio, RMS); with more than one, the highest verified "
                             "confidence names the node")
-    freespace_power: float = Field(0.0, ge=0, description="score × (1 − free-space violation ratio)^power: "
+    freespace_power: float = Field(8.0, ge=0, description="score × (1 − free-space violation ratio)^power: "
                                    "points of one scan that the registration puts where the other scan's "
-                                   "beams saw through (hiermap.verify.freespace); 0: off")
+                                   "beams saw through (hiermap.verify.freespace); 0: off; 8 measured best "
+                                   "(docs/method-impl.md §5)")
     freespace_bins: int = Field(180, ge=8, description="bearing bins over the full circle of the stored "
                                 "polar profile (float16 each)")
     freespace_margin_m: float = Field(0.5, ge=0, description="a point violates free space when its range is "
@@ -69,10 +70,10 @@ class VerifyConfig(BaseModel):
                                          "0: no evidence")
     spread_ref_m: float = Field(3.0, gt=0, description="inlier spread (RMS distance of the matched points "
                                 "from their centroid) at and above which a registration is fully trusted")
-    spread_power: float = Field(0.0, ge=0, description="score × min(1, spread / spread_ref_m)^power: "
+    spread_power: float = Field(1.5, ge=0, description="score × min(1, spread / spread_ref_m)^power: "
                                 "down-weights registrations of a small structure (a corner seen from "
                                 "1 m); 0: off")
-    heading_check: bool = Field(False, description="score × odometric heading consistency: the "
+    heading_check: bool = Field(True, description="score × odometric heading consistency: the "
                                 "registration's rotation against the two frames' dead-reckoned headings "
                                 "(a corridor seen the opposite way registers with a small rotation)")
     heading_tol_rad: float = Field(0.75, ge=0, description="heading disagreement accepted at zero travel "
@@ -81,3 +82,6 @@ class VerifyConfig(BaseModel):
                                            "per metre of odometric travel between the two frames (drift)")
     heading_decay_rad: float = Field(0.3, gt=0, description="beyond the accepted disagreement d, the factor "
                                      "is exp(−(excess / this)²)")
+    coarse_source_points: int = Field(0, ge=0, description="points of the current scan the coarse ICP pass "
+                                      "aligns (even stride of the source points; the refinement uses all "
+                                      "max_source_points); 0: all")

@@ -11,7 +11,7 @@ scan's sensor frame (x_m, y_m, theta_rad): it maps the current scan's points ont
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,12 +43,10 @@ def register_best(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyCon
 
 
 def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConfig,
-                 target_normals: Sequence[np.ndarray] | None = None, n: int = 1,
-                 weight: Callable[[int, float], float] | None = None) -> list[Registration]:
+                 target_normals: Sequence[np.ndarray] | None = None, n: int = 1) -> list[Registration]:
     """Like `register_best`, but refines the best start of each of the n best distinct targets (ranked
     by the coarse pass's inlier ratio, then RMS) and returns their registrations in that order (empty
-    when nothing can be verified). weight(target index, coarse rotation rad) -> [0, 1], when given,
-    multiplies the inlier ratio in that ranking (a prior on the coarse pose, e.g. odometric heading)."""
+    when nothing can be verified)."""
     usable = [i for i, t in enumerate(targets) if len(t) >= 3]
     if len(src) < 3 or not usable:
         return []
@@ -61,12 +59,12 @@ def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConf
         nrm_rep = np.repeat(pad_targets(nrm, 0.0), len(rots), axis=0)
     pose0 = np.zeros((len(tgt_rep), 3))
     pose0[:, 2] = np.tile(rots, len(usable))
-    pose, ratio, rms = icp_batch(src, tgt_rep, pose0, cfg.coarse_iter, cfg.max_corr_m, cfg.inlier_m,
+    coarse_src = src
+    if cfg.coarse_source_points and len(src) > cfg.coarse_source_points:
+        coarse_src = src[np.round(np.linspace(0.0, len(src) - 1, cfg.coarse_source_points)).astype(np.int64)]
+    pose, ratio, rms = icp_batch(coarse_src, tgt_rep, pose0, cfg.coarse_iter, cfg.max_corr_m, cfg.inlier_m,
                                  nrm_rep)
-    key = ratio
-    if weight is not None:
-        key = ratio * np.array([weight(usable[b // len(rots)], float(pose[b, 2])) for b in range(len(pose))])
-    order = np.lexsort((rms, -key))  # best (weighted) ratio, then lowest RMS, then lowest index (stable)
+    order = np.lexsort((rms, -ratio))  # best ratio, then lowest RMS, then lowest index (stable)
     picked: list[int] = []
     seen: set[int] = set()
     for b in order:
@@ -78,7 +76,7 @@ def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConf
                 break
     out = []
     for b in picked:
-        if cfg.refine_iter > 0:
+        if cfg.refine_iter > 0 or coarse_src is not src:
             p1, r1, s1 = icp_batch(src, tgt_rep[b: b + 1], pose[b: b + 1], cfg.refine_iter, cfg.max_corr_m,
                                    cfg.inlier_m, None if nrm_rep is None else nrm_rep[b: b + 1])
             pose_b, ratio_b, rms_b = p1[0], float(r1[0]), float(s1[0])

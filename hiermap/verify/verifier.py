@@ -13,10 +13,15 @@ the filter on every frame, in seq order:
    whole store (`ScanStore.nearest_global`), so a wrong MAP node can be recovered. They are
    registered to the current scan together (`register.register_best`, ICP); the best registration
    names the verified node and frame;
-2. the verified confidence is the ICP score × a corridor factor, optionally times the prior of the
+2. the verified confidence is the ICP score × a corridor factor × the inlier-spread factor (both in
+   `register`) × the free-space consistency of the two scans (`freespace`: points of one scan the
+   registration puts where the other's beams saw through) × the odometric heading consistency
+   (`_heading_factor`: the registration's rotation against the two frames' dead-reckoned headings,
+   with a tolerance that grows with the travel between them), optionally times the prior of the
    named node (`confidence`): the filter's posterior, floored at `global_prior` when the global
-   search is on (`global_confidence`);
-3. the current frame is stored under its own node (`label.node_id`) for later frames.
+   search is on (`global_confidence`); with `refine_top` > 1 the highest such confidence names it;
+3. the current frame is stored under its own node (`label.node_id`) for later frames, with its polar
+   profile (free space) and odometric heading.
 
 Bad input (duplicate/out-of-order seq, label/belief seq differing from the frame's) raises
 `FrameRejected` before any state changes. The stage is deterministic (no randomness, stable sorts).
@@ -143,12 +148,8 @@ class Verifier:
         if cfg.global_frames > 0:
             gi, go = self._global_candidates(belief, max_travel_m, desc, idx)
             idx, owner = idx + gi, owner + go
-        weight = None
-        if cfg.heading_check:
-            def weight(k: int, theta_rad: float) -> float:
-                return self._heading_factor(idx[k], theta_rad)
         regs = register_top(src, [self.store.points_of(i) for i in idx], cfg,
-                            [self.store.normals_of(i) for i in idx], cfg.refine_top, weight) if idx else []
+                            [self.store.normals_of(i) for i in idx], cfg.refine_top) if idx else []
         reg, conf = self._pick(regs, idx, owner, pts, belief)
         if reg is None:  # the named node has no usable stored frame outside the exclusion window
             if not claim:
