@@ -234,7 +234,9 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
                 ",".join(PIPELINE),
             ],
         )
-        wait_belief(system, 20)
+        # past the first real model (and eigenframe): the size guards take their reference from a
+        # stream's first message, so a forged wrong-size model must not be the first one bayes sees
+        wait_belief(system, max(20, int(ref["eigen/model"][0].seq) + 1))
         s = system.session
         future = 100  # a seq not yet processed: a bad message must not take the real one's place
         frame, label = m.Frame.model_validate(ref_frame(future)), ref["label"][future]
