@@ -26,3 +26,21 @@ def test_bench_core_bad_option() -> None:
     res = subprocess.run([sys.executable, "-m", "services.cli", "bench", "core", "--stored", "ten"],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "--stored" in res.stderr
+
+
+def test_bench_hops_traces_every_hop_of_a_short_replay() -> None:
+    """`hiermap bench hops` end to end: a real router and stages, 60 ACES frames at 100 Hz; every hop
+    of frame → belief is traced for the frames that went through, with p50 ≤ p90."""
+    import pytest
+
+    pytest.importorskip("zenoh")
+    cmd = [sys.executable, "-m", "services.cli", "bench", "hops", "recordings/aces.mcap", "--hz", "100",
+           "--frames", "60", "--json"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr[-2000:]
+    data = json.loads(res.stdout[res.stdout.index("{"):])
+    assert data["hops"], data
+    for name, p50, p90, n in data["hops"]:
+        assert 0 < n <= 60 and 0 <= p50 <= p90, (name, p50, p90, n)
+    assert max(n for *_, n in data["hops"]) >= 50

@@ -218,6 +218,24 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
         run_bench(recording, hz=hz, latency_frames=latency_frames, limit=limit, as_json=as_json)
 
+    @bench.command("hops")
+    def bench_hops(
+        recording: str = typer.Argument("recordings/intel.mcap", help="Recording to replay."),
+        hz: float = typer.Option(75.0, help="Replay rate (frames/s)."),
+        frames: int = typer.Option(600, min=1, help="Frames to replay."),
+        as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    ) -> None:
+        """Where the frame → belief latency goes: replays at --hz with every service keeping hop
+        timestamps (HIERMAP_TRACE_DIR), then prints p50 / p90 per hop — transport between two
+        processes, hand-off from the subscriber callback to the main loop + decode, process(),
+        encode + put — and the sum of the hop medians.
+
+        Example: hiermap bench hops recordings/intel.mcap --hz 75 --frames 600
+        """
+        from services.bench import run_hops
+
+        run_hops(recording, hz=hz, frames=frames, as_json=as_json)
+
     @bench.command("fleet")
     def bench_fleet(
         recording: str = typer.Argument("recordings/intel.mcap", help="Recording every vehicle replays."),
