@@ -189,7 +189,7 @@ def test_rank_nodes_orders_by_posterior_breaks_ties_by_node_id_and_sums_the_chai
 
 
 # ---- T^0 on a never-seen place (the "recent" saturation defect and its fix) ------------------------
-LAM = 40  # as the default λ: the calibrated T^0 gives a perfect match a margin of τ·λ/(2κ) = 16 nats
+LAM = 40  # as the default λ: the calibrated T^0 gives a perfect match a margin of τ·λ/(2κ) = 80 nats
 
 
 def _synthetic_stream(n_m: int, appearance_at: dict[int, np.ndarray], rng: np.random.Generator
@@ -226,7 +226,7 @@ def _never_seen_place(model_kind: str) -> tuple[float, float]:
     base = _synthetic_stream(80, {}, np.random.default_rng(7))
     A0 = base[0][1].w  # node 0's look
     new = {}
-    for t in range(45, 55):  # d² = 144 from node 0's exemplars (τ·σ = 16), farther from everything else
+    for t in range(45, 55):  # d² = 144 from node 0's exemplars (τ·σ = 80), farther from everything else
         u = rng.standard_normal(LAM)
         new[t] = A0 + 12.0 * u / np.linalg.norm(u)
     revisit = {t: A0 + 0.1 * rng.standard_normal(LAM) for t in range(65, 75)}
@@ -243,8 +243,8 @@ def _never_seen_place(model_kind: str) -> tuple[float, float]:
 
 @pytest.mark.parametrize("kind", ["mixture", "calibrated"])
 def test_a_never_seen_place_keeps_its_mass_in_t0_with_few_nodes(kind: str) -> None:
-    """With T^0 ≥ the calibrated constant, a place at d² = 144 ≫ τ·σ = 16 from the nearest of 2–3
-    admitted nodes cannot take the posterior from T^0, and a true revisit still does."""
+    """With T^0 ≥ the calibrated constant, a place at d² = 144 > τ·σ = 80 (default τ 2) from the nearest
+    of 2–3 admitted nodes cannot take the posterior from T^0, and a true revisit still does."""
     p_new, p_rev = _never_seen_place(kind)
     assert p_new < 0.05
     assert p_rev > 0.9

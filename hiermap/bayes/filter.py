@@ -39,17 +39,17 @@ class BayesConfig(BaseModel):
                                  description="none: node = its submap's Gaussian (thesis eq 3.29); mean: "
                                  "the node's mean eigenframe; exemplars: its nearest exemplar frame")
     exemplar_var_scale: float = Field(0.5, gt=0, description="exemplar kernel variance / submap variance")
-    obs_weight: float = Field(0.3, ge=0, description="tempering of the log-likelihood per frame")
+    obs_weight: float = Field(0.1, ge=0, description="tempering of the log-likelihood per frame")
     evidence_spacing_m: float = Field(1.0, gt=0, description="travel that counts as one full observation")
     var_floor: float = Field(1e-3, gt=0, description="floor on per-dimension variances")
     unmapped_offset: float = Field(0.0, description="added to the T^0 log-likelihood (before weighting)")
-    unmapped_model: str = Field("recent", pattern="^(recent|background|calibrated|mixture)$",
+    unmapped_model: str = Field("mixture", pattern="^(recent|background|calibrated|mixture)$",
                                 description="T^0 likelihood: recent = last mapped submap; background = "
                                 "whole-map PCA density; calibrated = a node kernel at squared distance "
                                 "unmapped_tau·(typical submap spread); mixture = ½ recent + ½ calibrated")
     loglik_ratio_cap: float = Field(0.0, ge=0, description="robust likelihood: no state's log-lik "
                                     "falls more than this below the frame's best (nats, unweighted); 0: off")
-    unmapped_tau: float = Field(0.4, gt=0, description="calibrated T^0: distance, in typical submap spreads")
+    unmapped_tau: float = Field(2.0, gt=0, description="calibrated T^0: distance, in typical submap spreads")
     thesis_unmapped_loglik: float = Field(-0.5, description="T^0 log-likelihood for the thesis model")
     exclusion_m: float = Field(20.0, ge=0, description="recent travel excluded from the candidates")
     motion_sigma_m: float = Field(3.0, gt=0, description="σ of the node motion model, metres")
