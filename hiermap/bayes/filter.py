@@ -8,9 +8,12 @@ submaps in the eigen model whose end lies more than `exclusion_m` of travel behi
    the signed forward displacement travelled since the previous one (eq 3.33–3.35, Erratum), and at
    submap shifts with the submap transition γ (eq 3.32, 3.36); T^0 ↔ mapped with rates per metre;
 2. update: nodes carry no appearance (eq 3.29), so each node takes the observation likelihood of its
-   submap (the marginalisation eq 3.25–3.27 with ν(T, S)), T^0 the background likelihood
-   (hiermap.observation); the evidence of a frame is weighted by its travel / `evidence_spacing_m`
-   (consecutive scans are correlated; a standing vehicle adds no evidence), times `obs_weight`;
+   submap (the marginalisation eq 3.25–3.27 with ν(T, S)), T^0 its own (`unmapped_model`; default
+   "mixture": ½ the last modelled submap's + ½ a node kernel at `unmapped_tau` typical spreads, so a
+   never-seen place cannot hand the posterior to whichever old node is slightly nearer — the issue #3
+   saturation defect of "recent" alone); the evidence of a frame is weighted by its travel /
+   `evidence_spacing_m` (consecutive scans are correlated; a standing vehicle adds no evidence), times
+   `obs_weight`;
 3. normalisation (log-sum-exp), MAP, top-k, confidence, hypothesis tracking (bayes.hypotheses).
 
 The filter sees only Label + EigenFrame + EigenModel (the stage's wire inputs); its node table is
