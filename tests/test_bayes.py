@@ -255,3 +255,16 @@ def test_recent_t0_saturates_on_a_never_seen_place_the_defect() -> None:
     does, so the nearest old node wins the posterior (the defect the calibrated T^0 fixes)."""
     p_new, _ = _never_seen_place("recent")
     assert p_new > 0.99
+
+
+def test_robust_floor_bounds_every_log_ratio_and_keeps_the_order() -> None:
+    from hiermap.bayes.unmapped import robust_floor
+
+    rng = np.random.default_rng(11)
+    ll_nodes = rng.uniform(-400.0, 0.0, 50)
+    ll0, nodes = robust_floor(-250.0, ll_nodes, 15.0)
+    both = np.append(nodes, ll0)
+    # one frame moves no log-ratio by more than the cap (the soft lift adds log(1 + e^−C) at the top)
+    assert both.max() - both.min() <= 15.0 + np.log1p(np.exp(-15.0)) + 1e-9
+    assert np.all(np.diff(nodes[np.argsort(ll_nodes)]) >= 0)  # monotone (ties at the floor)
+    assert np.all(nodes >= ll_nodes)

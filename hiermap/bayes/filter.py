@@ -28,7 +28,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from hiermap.bayes.hypotheses import HypothesisParams, HypothesisTracker
 from hiermap.bayes.motion import banded_node_prediction, submap_shift_prediction
 from hiermap.bayes.ranking import rank_nodes
-from hiermap.observation import NearestExemplar, background_loglik, loglik_from_sqdist, submap_loglik
+from hiermap.bayes.unmapped import calibrated_loglik, robust_floor, unmapped_loglik
+from hiermap.observation import NearestExemplar, submap_loglik
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, EigenFrame, EigenModel, Label, LoopEvent
 
@@ -167,9 +168,7 @@ class TopologicalFilter:
                 ll_nodes = ll_sub[rows]
             ll0 = self._unmapped_loglik(eig.w, m, float(ll_last)) + cfg.unmapped_offset
             if cfg.loglik_ratio_cap > 0:
-                floor = max(ll0, float(np.max(ll_nodes))) - cfg.loglik_ratio_cap
-                ll0 = float(np.logaddexp(ll0, floor))
-                ll_nodes = np.logaddexp(ll_nodes, floor)
+                ll0, ll_nodes = robust_floor(ll0, ll_nodes, cfg.loglik_ratio_cap)
             logp[0] += weight * ll0
             logp[1:] += weight * ll_nodes
         top = float(np.max(logp))
@@ -181,28 +180,15 @@ class TopologicalFilter:
 
     # -- internals -------------------------------------------------------------------------------------
     def _unmapped_loglik(self, w: np.ndarray, m: EigenModel, ll_recent: float) -> float:
-        """log p(W_t | T^0) for `cfg.unmapped_model` (before the offset and the weight)."""
-        kind = self.cfg.unmapped_model
-        if kind == "recent":
-            return ll_recent
-        if kind == "background":
-            return background_loglik(w, m.eigenvalues, self.cfg.observation_model, self.cfg.var_floor,
-                                     self.cfg.thesis_unmapped_loglik)
-        if self._calib_key != m.version:
-            self._calib = self._calibrated_loglik(m, w.shape[0])
-            self._calib_key = m.version
-        if kind == "calibrated":
-            return self._calib
-        return float(np.logaddexp(ll_recent, self._calib) - np.log(2.0))
-
-    def _calibrated_loglik(self, m: EigenModel, lam: int) -> float:
-        """The node kernel's log-likelihood at d² = τ·(median submap spread σ), i.e. a frame τ typical
-        spreads from a node's nearest exemplar (or mean): a place that far from every node is new."""
+        """log p(W_t | T^0) for `cfg.unmapped_model` (before the offset and the weight; bayes.unmapped)."""
         cfg = self.cfg
-        sigma = float(np.median(m.submap_spreads))
-        scale = cfg.exemplar_var_scale if cfg.node_appearance == "exemplars" else 1.0
-        return float(loglik_from_sqdist(np.array([cfg.unmapped_tau * sigma]), np.array([scale * sigma]), lam,
-                                        cfg.observation_model, cfg.var_floor)[0])
+        if cfg.unmapped_model in ("calibrated", "mixture") and self._calib_key != m.version:
+            scale = cfg.exemplar_var_scale if cfg.node_appearance == "exemplars" else 1.0
+            self._calib = calibrated_loglik(m, w.shape[0], cfg.unmapped_tau, scale, cfg.observation_model,
+                                            cfg.var_floor)
+            self._calib_key = m.version
+        return unmapped_loglik(cfg.unmapped_model, w, m, ll_recent, self._calib, cfg.observation_model,
+                               cfg.var_floor, cfg.thesis_unmapped_loglik)
 
     def _model_rows(self, m: EigenModel, n: int) -> np.ndarray:
         """(n,) row of each mapped node's submap in the model (cached per model version and n)."""
