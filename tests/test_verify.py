@@ -494,3 +494,106 @@ def test_a_registration_against_the_odometric_heading_is_down_weighted() -> None
     for key in ((0.0, 50.0), (0.5, 50.0), (np.pi, 500.0)):
         assert out[(*key, True)] == pytest.approx(out[(*key, False)]) and out[(*key, False)] > 10
     assert out[np.pi, 50.0, True] < 1e-3 * out[np.pi, 50.0, False]
+
+
+@pytest.mark.parametrize("turn_rad, drift_rad", [(0.9, 0.15), (-1.3, -0.2), (0.2, 0.0)])
+def test_odometry_started_registration_finds_the_match_of_the_full_start_search(turn_rad, drift_rad) -> None:
+    """One coarse start at the odometric heading change (init_heading="odom", off by drift_rad) names
+    the same stored frame and pose as 12 starts around the circle, among stored frames of other places,
+    also for a 1.3 rad turn (which leaves ~30 % of the 180° scan unseen)."""
+    segs = _world(2)
+    places = [np.array([6.0, 7.0, 0.3]), np.array([18.0, 4.0, 2.0]), np.array([12.0, 10.0, -1.0]),
+              np.array([4.0, 3.0, 1.2])]
+    pose_b = places[0] + np.array([0.3, -0.2, turn_rad])
+    got = {}
+    circle = tuple(np.linspace(-np.pi, np.pi, 12, endpoint=False))
+    for name, cfg in (("full", VerifyConfig(init_rotations_rad=circle)),
+                      ("odom", VerifyConfig(init_heading="odom", init_rotations_rad=(0.0,)))):
+        v = Verifier(cfg)
+        for i, p in enumerate(places):
+            v.step(_frame(i, segs, p), _label(i, i, 20.0 * i, float(p[2])), _belief(i))
+        got[name] = v.step(_frame(9, segs, pose_b), _label(9, 9, 200.0, float(pose_b[2]) + drift_rad),
+                           _belief(9, node=0))
+    want = _rel(places[0], pose_b)
+    for out in got.values():
+        assert out.matched_seq == 0 and out.node_id == 0 and out.score > 2.0
+        np.testing.assert_allclose(out.T_matched_scan[:2], want[:2], atol=0.03)
+        assert abs(out.T_matched_scan[2] - want[2]) < 0.01
+    np.testing.assert_allclose(got["odom"].T_matched_scan, got["full"].T_matched_scan, atol=0.01)
+
+
+def test_initial_rotations_centre_on_the_odometric_heading_change() -> None:
+    from hiermap.verify.register import initial_rotations
+    rel = np.array([0.0, 3.0, -3.1])
+    np.testing.assert_allclose(initial_rotations(rel, VerifyConfig()), np.tile([0.0, -0.5, 0.5], (3, 1)))
+    got = initial_rotations(rel, VerifyConfig(init_heading="odom_zero", init_rotations_rad=(0.0, 0.5)))
+    want = np.array([[0.0, 0.5, 0.0], [3.0, 3.5 - 2 * np.pi, 0.0], [-3.1, -2.6, 0.0]])
+    np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+def test_pruned_coarse_pass_keeps_the_leaders_results_and_the_best_registration() -> None:
+    """coarse_prune_iter: runs far behind the best stop early; the runs that go on end exactly where the
+    unpruned pass puts them, and the registration picked among 5 places × 3 starts is the same."""
+    from hiermap.verify.batch_icp import icp_batch, pad_targets
+    from hiermap.verify.register import normals, register_top
+    from hiermap.verify.store import points
+    segs = _world(3)
+    places = [np.array([6.0, 7.0, 0.3]), np.array([18.0, 4.0, 2.0]), np.array([12.0, 10.0, -1.0]),
+              np.array([4.0, 3.0, 1.2]), np.array([20.0, 11.0, -2.5])]
+    tg = [points(_frame(i, segs, p), 180, 40.0) for i, p in enumerate(places)]
+    src = points(_frame(9, segs, places[3] + np.array([0.3, -0.2, 0.35])), 60, 40.0)
+    tgt = np.repeat(pad_targets(tg), 3, axis=0)
+    nrm = np.repeat(pad_targets([normals(t)[0] for t in tg], 0.0), 3, axis=0)
+    pose0 = np.zeros((15, 3))
+    pose0[:, 2] = np.tile([0.0, -0.5, 0.5], 5)
+    full = icp_batch(src, tgt, pose0, 4, 1.0, 0.2, nrm)
+    pruned = icp_batch(src, tgt, pose0, 4, 1.0, 0.2, nrm, prune_after=1, prune_keep=0.7)
+    lead = np.flatnonzero(pruned[1] >= 0.7 * pruned[1].max())
+    assert 1 <= len(lead) < 15 and int(np.argmax(full[1])) in lead
+    np.testing.assert_allclose(pruned[0][lead], full[0][lead], atol=2e-3)
+    np.testing.assert_allclose(pruned[1][lead], full[1][lead])
+    a = register_top(src, tg, VerifyConfig(coarse_target_points=0))[0]
+    b = register_top(src, tg, VerifyConfig(coarse_target_points=0, coarse_prune_iter=1,
+                                           coarse_prune_keep=0.7))[0]
+    assert a.index == b.index == 3 and a.score > 10
+    np.testing.assert_allclose(a.pose, b.pose, atol=1e-3)
+
+
+def test_starts_the_heading_check_would_reject_are_skipped_without_changing_accepted_matches() -> None:
+    """heading_prune_rad: a stored frame whose odometric heading is π away after 50 m of travel gets no
+    coarse run at all (it scored ~0 through the heading check anyway); accepted registrations (0.5 rad
+    away; π away after 500 m, inside the drift tolerance) are exactly those of the unpruned search."""
+    segs = _world(1)
+    out = {}
+    for stored_heading, travelled in ((0.0, 50.0), (np.pi, 50.0), (0.5, 50.0), (np.pi, 500.0)):
+        for prune in (0.0, 0.6):
+            v = Verifier(VerifyConfig(heading_prune_rad=prune, global_frames=0))
+            v.step(_frame(0, segs, POSE_A), _label(0, 0, 0.0, stored_heading), _belief(0))
+            out[stored_heading, travelled, prune] = v.step(
+                _frame(1, segs, POSE_A + np.array([0.1, 0.0, 0.0])), _label(1, 7, travelled, 0.0),
+                _belief(1, node=0))
+    for key in ((0.0, 50.0), (0.5, 50.0), (np.pi, 500.0)):
+        a, b = out[(*key, 0.0)], out[(*key, 0.6)]
+        assert a.score > 10 and b.score == a.score and b.matched_seq == a.matched_seq == 0
+        np.testing.assert_array_equal(a.T_matched_scan, b.T_matched_scan)
+    assert out[np.pi, 50.0, 0.0].score < 1e-2 and out[np.pi, 50.0, 0.6].score == 0.0
+    assert out[np.pi, 50.0, 0.6].matched_seq < 0
+
+
+@pytest.mark.parametrize("offset", [(0.3, -0.2, 0.35), (-0.4, 0.3, -0.6)])
+def test_coarse_pass_on_thinned_targets_picks_the_match_of_the_full_pass(offset) -> None:
+    """coarse_target_points: the coarse iterations align to 90 of the 180 stored points (the ranking and
+    the refinement use all of them); among 5 places it names the same stored frame and pose as the
+    full pass."""
+    from hiermap.verify.register import register_top
+    from hiermap.verify.store import points
+    segs = _world(3)
+    places = [np.array([6.0, 7.0, 0.3]), np.array([18.0, 4.0, 2.0]), np.array([12.0, 10.0, -1.0]),
+              np.array([4.0, 3.0, 1.2]), np.array([20.0, 11.0, -2.5])]
+    tg = [points(_frame(i, segs, p), 180, 40.0) for i, p in enumerate(places)]
+    src = points(_frame(9, segs, places[3] + np.array(offset)), 60, 40.0)
+    a = register_top(src, tg, VerifyConfig(coarse_target_points=0))[0]
+    b = register_top(src, tg, VerifyConfig(coarse_target_points=90))[0]
+    assert a.index == b.index == 3 and a.score > 5
+    np.testing.assert_allclose(b.pose, a.pose, atol=2e-3)
+    assert b.score == pytest.approx(a.score, rel=0.02)

@@ -32,7 +32,9 @@ def pad_targets(targets: list[np.ndarray], fill: float = FAR_M) -> np.ndarray:
 
 def icp_batch(src: np.ndarray, tgt: np.ndarray, pose0: np.ndarray, n_iter: int, max_corr_m: float,
               inlier_m: float, tgt_normals: np.ndarray | None = None, tol_m: float = 1e-3,
-              tol_rad: float = 1e-4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              tol_rad: float = 1e-4, prune_after: int = 0, prune_keep: float = 0.0,
+              final_tgt: np.ndarray | None = None, final_normals: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Align src (m, 2) to each of tgt (B, k, 2) (padded with `pad_targets`), metres.
 
     pose0: (B, 3) initial x_m, y_m, theta_rad of the source frame in each target frame.
@@ -43,19 +45,42 @@ def icp_batch(src: np.ndarray, tgt: np.ndarray, pose0: np.ndarray, n_iter: int, 
     Stops early when every problem's last update is below tol_m and tol_rad.
     Returns pose (B, 3) after at most `n_iter` iterations, inlier ratio (B,) (source points within inlier_m of
     a target point) and inlier RMS (B,) metres (point-to-plane distance when normals are given and
-    valid; inf when a problem has no inlier). A problem with < 3 pairs inside the gate keeps its pose."""
+    valid; inf when a problem has no inlier). A problem with < 3 pairs inside the gate keeps its pose.
+    prune_after > 0: after that many iterations, problems whose inlier ratio is below prune_keep × the
+    best problem's stop there (they report that pose, ratio and RMS) and only the others iterate on: a
+    clearly losing start rarely overtakes the leaders in the remaining iterations.
+    final_tgt (B, k', 2), final_normals (B, k', 2): the iterations align to tgt (e.g. thinned targets,
+    cheaper) but the reported inlier ratio and RMS are measured against these (the full targets)."""
     m = src.shape[0]
+    B = tgt.shape[0]
     near = NearestTarget(tgt, m)
-    nz = None
+    nz_all = None
     if tgt_normals is not None:
-        nz = (tgt_normals[:, :, 0] + 1j * tgt_normals[:, :, 1]).reshape(-1)
+        nz_all = tgt_normals[:, :, 0] + 1j * tgt_normals[:, :, 1]  # (B, k)
+    nz = None if nz_all is None else nz_all.reshape(-1)
     zs = src[:, 0] + 1j * src[:, 1]
     rot = np.exp(1j * np.asarray(pose0[:, 2], np.float64))
     trans = pose0[:, 0] + 1j * pose0[:, 1]
+    out_rot, out_trans = rot.copy(), trans.copy()
+    out_ratio, out_rms = np.zeros(B), np.full(B, np.inf)
+    alive = np.arange(B)
     gate2 = max_corr_m * max_corr_m
-    for _ in range(n_iter):
+    for it in range(n_iter):
         moved = rot[:, None] * zs[None, :] + trans[:, None]
         dst, d2, flat = near(moved)
+        if prune_after > 0 and it == prune_after and len(alive) > 1:
+            ratio, rms = _stats(moved, dst, d2, flat, nz, inlier_m)
+            keep = ratio >= prune_keep * ratio.max()
+            if not keep.all():
+                drop = alive[~keep]
+                out_rot[drop], out_trans[drop] = rot[~keep], trans[~keep]
+                out_ratio[drop], out_rms[drop] = ratio[~keep], rms[~keep]
+                alive, rot, trans = alive[keep], rot[keep], trans[keep]
+                moved, dst, d2 = moved[keep], dst[keep], d2[keep]
+                near = NearestTarget(tgt[alive], m)
+                if nz_all is not None:
+                    nz = nz_all[alive].reshape(-1)
+                flat = near.base + (flat[keep] % tgt.shape[1])
         w = (d2 <= gate2).astype(np.float64)
         if nz is not None:
             nrm = nz[flat]
@@ -67,7 +92,22 @@ def icp_batch(src: np.ndarray, tgt: np.ndarray, pose0: np.ndarray, n_iter: int, 
         if np.all(np.abs(t) < tol_m) and np.all(np.abs(np.angle(r)) < tol_rad):
             break  # every problem has converged (deterministic: depends on the data only)
     moved = rot[:, None] * zs[None, :] + trans[:, None]
+    if final_tgt is not None:
+        near = NearestTarget(final_tgt[alive], m)
+        nz = None if final_normals is None else (final_normals[alive, :, 0]
+                                                 + 1j * final_normals[alive, :, 1]).reshape(-1)
     dst, d2, flat = near(moved)
+    out_ratio[alive], out_rms[alive] = _stats(moved, dst, d2, flat, nz, inlier_m)
+    out_rot[alive], out_trans[alive] = rot, trans
+    pose = np.column_stack([out_trans.real, out_trans.imag, np.angle(out_rot)])
+    return pose, out_ratio, out_rms
+
+
+def _stats(moved: np.ndarray, dst: np.ndarray, d2: np.ndarray, flat: np.ndarray, nz: np.ndarray | None,
+           inlier_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Inlier ratio (B,) and inlier RMS (B,) metres (point-to-plane where a normal exists; inf: no
+    inlier) of the moved points (B, m) paired with their nearest targets dst, squared distances d2."""
+    m = moved.shape[1]
     inl = d2 <= inlier_m * inlier_m
     if nz is not None:
         nrm = nz[flat]
@@ -76,8 +116,7 @@ def icp_batch(src: np.ndarray, tgt: np.ndarray, pose0: np.ndarray, n_iter: int, 
     cnt = inl.sum(axis=1)
     ratio = cnt / max(m, 1)
     rms = np.where(cnt > 0, np.sqrt(np.where(inl, d2, 0.0).sum(axis=1) / np.maximum(cnt, 1)), np.inf)
-    pose = np.column_stack([trans.real, trans.imag, np.angle(rot)])
-    return pose, ratio, rms
+    return ratio, rms
 
 
 def _point_step(moved: np.ndarray, dst: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -19,7 +19,10 @@ class VerifyConfig(BaseModel):
     enabled: bool = Field(True, description="False: the pipeline skips verification (thesis-pure method)")
     candidates: str = Field("neighbours", pattern="^(map|neighbours|topk)$",
                             description="map: verify the filter's MAP node; neighbours: the MAP node and "
-                            "its two neighbours in the node chain; topk: re-rank its top-k nodes")
+                            "its two neighbours in the node chain; topk: re-rank its top-k nodes (topk 3 × 4 "
+                            "with coarse_target_points=90 measured better at about the same cost, "
+                            "docs/method-impl.md §5, but not the default: the fleet's cross verification "
+                            "inherits these defaults)")
     top_k: int = Field(3, ge=1, description="nodes of the belief's top-k re-ranked when candidates=topk")
     frames_per_node: int = Field(8, ge=1, description="stored frames tried, nearest in appearance: per node "
                                  "(map, topk) or in all (neighbours); 8 measured best with the global search "
@@ -85,3 +88,22 @@ class VerifyConfig(BaseModel):
     coarse_source_points: int = Field(0, ge=0, description="points of the current scan the coarse ICP pass "
                                       "aligns (even stride of the source points; the refinement uses all "
                                       "max_source_points); 0: all")
+    init_heading: str = Field("zero", pattern="^(zero|odom|odom_zero)$",
+                              description="centre of the coarse ICP's initial rotations per stored frame: "
+                              "zero: init_rotations_rad as they are; odom: init_rotations_rad as offsets "
+                              "from the odometric heading change between the stored frame and the current "
+                              "one (the rotation heading_check expects); odom_zero: those starts plus one "
+                              "from zero rotation")
+    heading_prune_rad: float = Field(0.0, ge=0, description="with heading_check: a coarse ICP start is "
+                                     "skipped when its rotation disagrees with the odometric heading change "
+                                     "by more than the accepted disagreement (heading_tol_rad + drift × "
+                                     "travel) plus this (a coarse run turns a few tenths of a radian, so it "
+                                     "would end rejected anyway); 0: off")
+    coarse_target_points: int = Field(0, ge=0, description="points of each stored scan the coarse ICP "
+                                      "iterations align to (even stride; the coarse pass's inlier ratio and "
+                                      "RMS that rank the runs, and the refinement, use all of them); 0: all")
+    coarse_prune_iter: int = Field(0, ge=0, description="after this many coarse ICP iterations, the runs "
+                                   "whose inlier ratio is below coarse_prune_keep × the best run's stop "
+                                   "(cheaper coarse pass); 0: off")
+    coarse_prune_keep: float = Field(0.7, ge=0, le=1, description="fraction of the best run's inlier ratio "
+                                     "a coarse run needs to go on past coarse_prune_iter")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -43,32 +44,53 @@ def register_best(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyCon
 
 
 def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConfig,
-                 target_normals: Sequence[np.ndarray] | None = None, n: int = 1) -> list[Registration]:
+                 target_normals: Sequence[np.ndarray] | None = None, n: int = 1,
+                 init_theta_rad: np.ndarray | None = None) -> list[Registration]:
     """Like `register_best`, but refines the best start of each of the n best distinct targets (ranked
     by the coarse pass's inlier ratio, then RMS) and returns their registrations in that order (empty
-    when nothing can be verified)."""
-    usable = [i for i, t in enumerate(targets) if len(t) >= 3]
-    if len(src) < 3 or not usable:
+    when nothing can be verified). init_theta_rad: (len(targets), s) initial rotations of the coarse
+    runs per target, radians (see `initial_rotations`; NaN: no run from that start, a target without a
+    finite start is not registered); None: cfg.init_rotations_rad for every target."""
+    if len(src) < 3:
         return []
-    rots = np.asarray(cfg.init_rotations_rad, np.float64)
+    if init_theta_rad is None:
+        init_theta_rad = np.broadcast_to(np.asarray(cfg.init_rotations_rad, np.float64),
+                                         (len(targets), len(cfg.init_rotations_rad)))
+    starts_all = np.asarray(init_theta_rad, np.float64)
+    if starts_all.shape[:1] != (len(targets),) or starts_all.ndim != 2 or starts_all.shape[1] < 1:
+        raise ValueError(f"init_theta_rad must be (n_targets={len(targets)}, s >= 1), got shape "
+                         f"{starts_all.shape}")
+    usable = [i for i, t in enumerate(targets) if len(t) >= 3 and np.isfinite(starts_all[i]).any()]
+    if not usable:
+        return []
+    starts = starts_all[usable]  # (n_usable, s); NaN: no run from that start
+    run_k, run_j = np.nonzero(np.isfinite(starts))  # one coarse run per finite start, target-major
     tgt = pad_targets([targets[i] for i in usable])
-    tgt_rep = np.repeat(tgt, len(rots), axis=0)  # (n_targets * n_rot, k, 2)
+    tgt_rep = tgt[run_k]  # (n_runs, k, 2)
     nrm_rep = None
     if cfg.icp == "plane":
         nrm = [target_normals[i] if target_normals is not None else normals(targets[i])[0] for i in usable]
-        nrm_rep = np.repeat(pad_targets(nrm, 0.0), len(rots), axis=0)
+        nrm_rep = pad_targets(nrm, 0.0)[run_k]
     pose0 = np.zeros((len(tgt_rep), 3))
-    pose0[:, 2] = np.tile(rots, len(usable))
+    pose0[:, 2] = starts[run_k, run_j]
     coarse_src = src
     if cfg.coarse_source_points and len(src) > cfg.coarse_source_points:
         coarse_src = src[np.round(np.linspace(0.0, len(src) - 1, cfg.coarse_source_points)).astype(np.int64)]
-    pose, ratio, rms = icp_batch(coarse_src, tgt_rep, pose0, cfg.coarse_iter, cfg.max_corr_m, cfg.inlier_m,
-                                 nrm_rep)
+    it_tgt, it_nrm, fin_tgt, fin_nrm = tgt_rep, nrm_rep, None, None
+    if cfg.coarse_target_points and tgt.shape[1] > cfg.coarse_target_points:
+        thin = [_thin(len(targets[i]), cfg.coarse_target_points) for i in usable]
+        it_tgt = pad_targets([targets[i][j] for i, j in zip(usable, thin, strict=True)])[run_k]
+        if nrm_rep is not None:
+            it_nrm = pad_targets([n_[j] for n_, j in zip(nrm, thin, strict=True)], 0.0)[run_k]
+        fin_tgt, fin_nrm = tgt_rep, nrm_rep
+    pose, ratio, rms = icp_batch(coarse_src, it_tgt, pose0, cfg.coarse_iter, cfg.max_corr_m, cfg.inlier_m,
+                                 it_nrm, prune_after=cfg.coarse_prune_iter, prune_keep=cfg.coarse_prune_keep,
+                                 final_tgt=fin_tgt, final_normals=fin_nrm)
     order = np.lexsort((rms, -ratio))  # best ratio, then lowest RMS, then lowest index (stable)
     picked: list[int] = []
     seen: set[int] = set()
     for b in order:
-        k = int(b) // len(rots)
+        k = int(run_k[b])
         if k not in seen:
             seen.add(k)
             picked.append(int(b))
@@ -84,7 +106,7 @@ def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConf
             pose_b, ratio_b, rms_b = pose[b], float(ratio[b]), float(rms[b])
         score = ratio_b / max(rms_b, cfg.rms_floor_m) if ratio_b > 0 and np.isfinite(rms_b) else 0.0
         constraint, spread = 1.0, 0.0
-        k = b // len(rots)
+        k = int(run_k[b])
         if (cfg.constraint_power > 0 or cfg.spread_power > 0) and score > 0:
             tn = target_normals[usable[k]] if target_normals is not None else normals(targets[usable[k]])[0]
             constraint, spread = inlier_geometry(src, targets[usable[k]], tn, pose_b, cfg.inlier_m)
@@ -92,6 +114,30 @@ def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConf
             score *= min(1.0, spread / cfg.spread_ref_m) ** cfg.spread_power
         out.append(Registration(usable[k], pose_b, ratio_b, rms_b if np.isfinite(rms_b) else 0.0,
                                 float(score), float(constraint), float(spread)))
+    return out
+
+
+@lru_cache(maxsize=64)
+def _thin(k: int, n: int) -> np.ndarray:
+    """Indices of n points at an even stride over k ordered points (all k when k <= n); cached (the
+    stored scans mostly have the same k), read-only."""
+    out = np.arange(k) if k <= n else np.round(np.linspace(0.0, k - 1, n)).astype(np.int64)
+    out.flags.writeable = False
+    return out
+
+
+def initial_rotations(rel_heading_rad: np.ndarray, cfg: VerifyConfig) -> np.ndarray:
+    """(n, s) initial rotations of the coarse ICP per target from the odometric heading change
+    rel_heading_rad (n,) radians (current heading − stored frame's heading), by cfg.init_heading:
+    zero: cfg.init_rotations_rad; odom: those as offsets from rel_heading_rad (wrapped to [−π, π));
+    odom_zero: odom's starts plus 0."""
+    rel = np.asarray(rel_heading_rad, np.float64).reshape(-1, 1)
+    offs = np.asarray(cfg.init_rotations_rad, np.float64)[None, :]
+    if cfg.init_heading == "zero":
+        return np.broadcast_to(offs, (len(rel), offs.shape[1])).copy()
+    out = (rel + offs + np.pi) % (2.0 * np.pi) - np.pi
+    if cfg.init_heading == "odom_zero":
+        out = np.concatenate([out, np.zeros((len(rel), 1))], axis=1)
     return out
 
 

@@ -37,7 +37,7 @@ from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
 from hiermap.verify.freespace import erode, freespace_factor, freespace_violations, polar_profile
-from hiermap.verify.register import Registration, register_top
+from hiermap.verify.register import Registration, initial_rotations, register_top
 from hiermap.verify.store import ScanStore, descriptor, points
 
 
@@ -148,8 +148,18 @@ class Verifier:
         if cfg.global_frames > 0:
             gi, go = self._global_candidates(belief, max_travel_m, desc, idx)
             idx, owner = idx + gi, owner + go
+        starts = None
+        if (cfg.init_heading != "zero" or (cfg.heading_check and cfg.heading_prune_rad > 0)) and idx:
+            travel_m, heading = self._cur_odom
+            rel = np.array([heading - self.store.odom_heading_of(i) for i in idx])
+            starts = initial_rotations(rel, cfg)
+            if cfg.heading_check and cfg.heading_prune_rad > 0:
+                e = np.abs((rel[:, None] - starts + np.pi) % (2.0 * np.pi) - np.pi)
+                gone = np.maximum(0.0, travel_m - np.array([self.store.travelled_m[i] for i in idx]))
+                d = cfg.heading_tol_rad + cfg.heading_drift_rad_per_m * gone
+                starts = np.where(e - d[:, None] > cfg.heading_prune_rad, np.nan, starts)
         regs = register_top(src, [self.store.points_of(i) for i in idx], cfg,
-                            [self.store.normals_of(i) for i in idx], cfg.refine_top) if idx else []
+                            [self.store.normals_of(i) for i in idx], cfg.refine_top, starts) if idx else []
         reg, conf = self._pick(regs, idx, owner, pts, belief)
         if reg is None:  # the named node has no usable stored frame outside the exclusion window
             if not claim:
