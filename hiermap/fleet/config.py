@@ -48,10 +48,13 @@ class CrossLocConfig(BaseModel):
     reject_m: float = Field(8.0, ge=0)
     consistency_nodes: int = Field(1, ge=0)
     support_scale_m: float = Field(20.0, ge=0, description="confidence × (1-exp(-support/scale)); 0: off")
-    verify: VerifyConfig = Field(default_factory=lambda: VerifyConfig(freespace_power=1.0),
+    verify: VerifyConfig = Field(default_factory=lambda: VerifyConfig(
+                                     freespace_power=1.0, candidates="neighbours", frames_per_node=8,
+                                     coarse_target_points=0),
                                  description="geometric verification against the peer's scans (the own "
-                                 "verifier's parameters, with its free-space check on: measured better "
-                                 "across vehicles, docs/fleet.md); enabled=False: appearance only")
+                                 "verifier's parameters with the settings measured across vehicles pinned: "
+                                 "free-space power 1, the named node and its chain neighbours × 8 frames, "
+                                 "coarse ICP on all points; docs/fleet.md); enabled=False: appearance only")
     verified_min_score: float = Field(3.0, ge=0, description="ICP score from which the cross belief names "
                                       "the verified node with confidence 0.5 + 0.5·score·rms_floor_m (above "
                                       "every unverified claim, whose confidence is halved)")

@@ -17,16 +17,15 @@ class VerifyConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     enabled: bool = Field(True, description="False: the pipeline skips verification (thesis-pure method)")
-    candidates: str = Field("neighbours", pattern="^(map|neighbours|topk)$",
+    candidates: str = Field("topk", pattern="^(map|neighbours|topk)$",
                             description="map: verify the filter's MAP node; neighbours: the MAP node and "
-                            "its two neighbours in the node chain; topk: re-rank its top-k nodes (topk 3 × 4 "
-                            "with coarse_target_points=90 measured better at about the same cost, "
-                            "docs/method-impl.md §5, but not the default: the fleet's cross verification "
-                            "inherits these defaults)")
+                            "its two neighbours in the node chain; topk (default): re-rank its top-k nodes "
+                            "(3 × 4 frames with coarse_target_points=90: best five-log totals at ~1.05–1.1× "
+                            "the cost of neighbours × 8, docs/method-impl.md §5)")
     top_k: int = Field(3, ge=1, description="nodes of the belief's top-k re-ranked when candidates=topk")
-    frames_per_node: int = Field(8, ge=1, description="stored frames tried, nearest in appearance: per node "
-                                 "(map, topk) or in all (neighbours); 8 measured best with the global search "
-                                 "(docs/method-impl.md §5)")
+    frames_per_node: int = Field(4, ge=1, description="stored frames tried, nearest in appearance: per node "
+                                 "(map, topk) or in all (neighbours); 4 with topk 3 (neighbours measured "
+                                 "best with 8; docs/method-impl.md §5)")
     exclusion_m: float = Field(10.0, ge=0, description="stored frames less than this travel back are skipped")
     descriptor_size: int = Field(32, ge=4, description="quantiles of the sorted ranges used to pick frames")
     descriptor_clip_m: float = Field(20.0, gt=0, description="ranges clipped here in the descriptor")
@@ -99,7 +98,7 @@ class VerifyConfig(BaseModel):
                                      "by more than the accepted disagreement (heading_tol_rad + drift × "
                                      "travel) plus this (a coarse run turns a few tenths of a radian, so it "
                                      "would end rejected anyway); 0: off")
-    coarse_target_points: int = Field(0, ge=0, description="points of each stored scan the coarse ICP "
+    coarse_target_points: int = Field(90, ge=0, description="points of each stored scan the coarse ICP "
                                       "iterations align to (even stride; the coarse pass's inlier ratio and "
                                       "RMS that rank the runs, and the refinement, use all of them); 0: all")
     coarse_prune_iter: int = Field(0, ge=0, description="after this many coarse ICP iterations, the runs "
