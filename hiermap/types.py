@@ -159,8 +159,9 @@ class Verification:
     matched_seq: the stored frame of that node the current scan registered best to (-1 if none);
     T_matched_scan: (3,) pose (x_m, y_m, theta_rad) of the current scan in that stored frame's sensor
     frame; score: inlier_ratio / max(rms_m, floor) × the corridor, free-space, inlier-spread and
-    odometric-heading factors (hiermap.verify, docs/method-impl.md §5), 0 when unverified; confidence: the score the precision-recall sweep thresholds for the verified method
-    (defined on every frame).
+    odometric-heading factors (hiermap.verify, docs/method-impl.md §5), 0 when unverified;
+    confidence: the score the precision-recall sweep thresholds for the verified method (defined on
+    every frame).
     """
 
     seq: int
