@@ -4,10 +4,11 @@ Not part of the thesis: Chen's filter (§3.5) names a mapped node from appearanc
 posterior is a poor confidence when places alias. `Verifier.step(frame, label, belief)` runs after
 the filter on every frame, in seq order:
 
-1. when `belief.relocalized`, the candidates are the `frames_per_node` stored frames nearest in
-   appearance (sorted-range quantiles, `store.descriptor`) among the MAP node and its two
-   neighbours in the node chain (`candidates="neighbours"`, default: the filter is often one node
-   off), or, per node, of the MAP node (`"map"`) or of each of the belief's top-k nodes (`"topk"`),
+1. when `belief.relocalized`, the candidates are, per node, the `frames_per_node` stored frames
+   nearest in appearance (sorted-range quantiles, `store.descriptor`) of each of the belief's top-k
+   nodes (`candidates="topk"`, default: 3 nodes × 4 frames), or of the MAP node (`"map"`), or, in
+   all, among the MAP node and its two chain neighbours (`"neighbours"`: the filter is often one
+   node off),
    always only frames whose travel lies more than `exclusion_m` behind the current frame; on every
    frame (relocalized or not) also the `global_frames` stored frames nearest in appearance across the
    whole store (`ScanStore.nearest_global`), so a wrong MAP node can be recovered. They are
