@@ -34,7 +34,7 @@ import numpy as np
 from hiermap.errors import InputError
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
-from hiermap.verify.freespace import erode, freespace_factor, freespace_violations, polar_profile
+from hiermap.verify.freespace import erode, freespace_scored, polar_profile
 from hiermap.verify.register import Registration, register_top
 from hiermap.verify.store import ScanStore, descriptor, points
 
@@ -151,12 +151,10 @@ class CrossVerifier:
         best: Registration | None = None
         best_conf = -1.0
         for reg in regs:
-            score = reg.score
-            prof = self.store.profile_of(idx[reg.index]) if cur_er is not None else None
-            if cur_er is not None and prof is not None and score > 0:
-                v_cur, v_tgt = freespace_violations(pts, cur_er, self.store.points_of(idx[reg.index]),
-                                                    erode(prof), reg.pose, cfg.freespace_margin_m)
-                score *= freespace_factor(v_cur, v_tgt, cfg.freespace_power)
+            i = idx[reg.index]
+            score = reg.score if cur_er is None else freespace_scored(
+                reg.score, pts, cur_er, self.store.points_of(i), self.store.profile_of(i), reg.pose,
+                cfg.freespace_margin_m, cfg.freespace_power)
             conf = score
             if cfg.confidence == "score_x_prob":
                 conf *= prior[reg.index]

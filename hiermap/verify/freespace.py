@@ -90,3 +90,15 @@ def freespace_violations(cur_pts: np.ndarray, cur_eroded: np.ndarray, tgt_pts: n
 def freespace_factor(v_cur: float, v_tgt: float, power: float) -> float:
     """Score factor (1 − max(v_cur, v_tgt))^power in [0, 1]."""
     return float(max(0.0, 1.0 - max(v_cur, v_tgt)) ** power)
+
+
+def freespace_scored(score: float, cur_pts: np.ndarray | None, cur_eroded: np.ndarray | None,
+                     tgt_pts: np.ndarray, tgt_profile: np.ndarray | None, pose: np.ndarray,
+                     margin_m: float, power: float) -> float:
+    """`score` × `freespace_factor` of the registration at `pose` (see `freespace_violations`), or
+    `score` unchanged when the check is off (no current eroded profile), the stored frame has no
+    profile, or the score is already 0. Used by the own verifier and the cross-vehicle one alike."""
+    if cur_eroded is None or cur_pts is None or tgt_profile is None or score <= 0:
+        return score
+    v_cur, v_tgt = freespace_violations(cur_pts, cur_eroded, tgt_pts, erode(tgt_profile), pose, margin_m)
+    return score * freespace_factor(v_cur, v_tgt, power)
