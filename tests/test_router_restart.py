@@ -77,7 +77,9 @@ def test_router_kill_minus_9_and_restart_mid_replay_equals_offline(
         system.wait_recorded({k: len(v) for k, v in ref.items()}, deadline_s=120.0)
         status = collect_status(system.session, "hiermap")  # fresh counters, not the last periodic ones
         diags = {n: status[f"ugv1/{n}"]["diag"].counters for n in SERVICES}
-        assert obs.belief_seq["ugv1"] == limit - 1
+        # bayes's own fresh counter: the observer's live subscription misses the beliefs published
+        # while its session was away (it does not resync; the recorder does, checked below)
+        assert diags["bayes"]["last_seq"] == limit - 1
     offline_puts = {
         n: sum(v for k, v in c.items() if k.startswith("published_offline_")) for n, c in diags.items()
     }
