@@ -53,17 +53,6 @@ WORKER_ENV = "HIERMAP_LCAI_WORKER"  # "process" (default: a spawned child) or "t
 IDLE_ENV = "HIERMAP_LCAI_IDLE_S"  # seconds without a frame before the stream's end is optimized; 0 = off
 
 
-def compose_pose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """`hiermap.lcai.poses.compose(a, b)` for one pose a (3,) and one increment b (3,), bit for bit
-    (the same numpy float64 operations in the same order, on scalars): ~5x cheaper than the
-    vectorized version on the per-frame path (tested against it)."""
-    a0, a1, a2 = a[0], a[1], a[2]
-    b0, b1 = b[0], b[1]
-    c, s = np.cos(a2), np.sin(a2)
-    th = (a2 + b[2] + np.pi) % (2.0 * np.pi) - np.pi
-    return np.array([a0 + c * b0 - s * b1, a1 + s * b0 + c * b1, th])
-
-
 def load_lcai_configs(path: str | None) -> tuple[Any, Any]:
     """(ConfigurationConfig, LcaiConfig) from a JSON/YAML file, or the defaults when `path` is None."""
     from hiermap.lcai.config import ConfigurationConfig, LcaiConfig
@@ -146,14 +135,14 @@ class LcaiStage(StageLogic):
     # ---- the chain (hot path: cheap, in seq order) -----------------------------------------------
     def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
         from hiermap.lcai.configuration import synthetic_covariance
-        from hiermap.lcai.poses import relative
+        from hiermap.lcai.poses import compose_one, relative
 
         frame, label = parts["frame"], parts["label"]  # wire messages: to core only in make_job
         if self.pose is None:
             self.start_pose = None if frame.gt_pose is None else np.asarray(frame.gt_pose, float).copy()
             self.pose = np.zeros(3) if self.start_pose is None else self.start_pose.copy()
         else:
-            self.pose = compose_pose(self.pose, frame.odom_delta)
+            self.pose = compose_one(self.pose, frame.odom_delta)
         with self._lock:
             self.frames.append(frame)
             self.labels.append(label)

@@ -211,20 +211,19 @@ def test_loops_wait_for_their_frame_and_for_an_image_and_images_are_deduplicated
 
 
 def test_the_per_frame_compose_is_the_vectorized_one_bit_for_bit() -> None:
-    """services.lcai.compose_pose (scalar, the chain's per-frame step) == hiermap.lcai.poses.compose:
+    """hiermap.lcai.poses.compose_one (scalar, the lcai chain's per-frame step) == compose (vectorized):
     along the Intel odometry chain and on random poses/increments across the ±pi wrap."""
-    from hiermap.lcai.poses import compose
+    from hiermap.lcai.poses import compose, compose_one
     from schemas.recording import read_frames
-    from services.lcai import compose_pose
 
     frames = list(read_frames("recordings/intel.mcap"))
     fast = slow = np.asarray(frames[0].gt_pose, float)
     for f in frames[1:]:
-        fast, slow = compose_pose(fast, f.odom_delta), compose(slow, np.asarray(f.odom_delta, float))
+        fast, slow = compose_one(fast, f.odom_delta), compose(slow, np.asarray(f.odom_delta, float))
         assert fast.tobytes() == slow.tobytes()
     rng = np.random.default_rng(7)
     a = rng.uniform(-50, 50, (5000, 3)) * [1, 1, 0.07]
     b = rng.normal(0, [0.5, 0.5, 1.0], (5000, 3))
     a[:100, 2], b[:100, 2] = np.pi - 1e-12, 1e-12  # at the wrap
-    got = np.array([compose_pose(x, y) for x, y in zip(a, b, strict=True)])
+    got = np.array([compose_one(x, y) for x, y in zip(a, b, strict=True)])
     assert got.tobytes() == np.array([compose(x, y) for x, y in zip(a, b, strict=True)]).tobytes()
