@@ -73,4 +73,12 @@ def run_service(name: str, **overrides: Any) -> None:
     stage = stage_cls(settings, keys)
     runtime = StageRuntime(stage, settings, keys)
     runtime.install_signal_handlers()
-    runtime.run()
+    profile_dir = os.environ.get("HIERMAP_PROFILE_DIR")
+    if not profile_dir:
+        runtime.run()
+        return
+    import cProfile  # developer aid: the main loop's profile, written on a clean stop
+
+    with cProfile.Profile() as prof:
+        runtime.run()
+    prof.dump_stats(os.path.join(profile_dir, f"{settings.vehicle}_{name}.prof"))
