@@ -11,7 +11,6 @@ import os
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
@@ -344,11 +343,12 @@ def test_sigterm_to_compose_run_stops_every_child(tmp_path: Path) -> None:
         stderr=subprocess.PIPE,
         text=True,
     )
-    log = tmp_path / "run" / "logs" / "router.log"
-    deadline = time.monotonic() + 30
-    while not (log.exists() and "listening" in log.read_text()) and time.monotonic() < deadline:
-        time.sleep(0.05)  # waiting (bounded) for the router child to be up
-    assert "listening" in log.read_text()
+    assert proc.stdout is not None
+    lines = []  # compose-run reports each child it started (a blocking read; it gives up at --timeout)
+    while not any(line.startswith("compose-run: started router") for line in lines):
+        line = proc.stdout.readline()
+        assert line, f"compose-run ended before starting the router: {lines}"
+        lines.append(line)
     proc.terminate()
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 2 and "interrupted" in err, out + err

@@ -114,6 +114,7 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
                     watcher.open(time.monotonic() + 30, gave_up=lambda: router.poll() is not None)
                 except HiermapError as exc:
                     raise ComposeRunError(f"{exc}; router log:\n{supervisor.log_tail(name)}") from None
+            typer.echo(f"compose-run: started {name} (pid {supervisor.procs[name].pid})")
 
         vehicles = sorted(v for v in ingests.values() if v)
         recorded = sorted(
