@@ -45,12 +45,15 @@ def register_best(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyCon
 
 def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConfig,
                  target_normals: Sequence[np.ndarray] | None = None, n: int = 1,
-                 init_theta_rad: np.ndarray | None = None) -> list[Registration]:
+                 init_theta_rad: np.ndarray | None = None, init_xy_m: np.ndarray | None = None
+                 ) -> list[Registration]:
     """Like `register_best`, but refines the best start of each of the n best distinct targets (ranked
     by the coarse pass's inlier ratio, then RMS) and returns their registrations in that order (empty
     when nothing can be verified). init_theta_rad: (len(targets), s) initial rotations of the coarse
     runs per target, radians (see `initial_rotations`; NaN: no run from that start, a target without a
-    finite start is not registered); None: cfg.init_rotations_rad for every target."""
+    finite start is not registered); None: cfg.init_rotations_rad for every target. init_xy_m:
+    (len(targets), 2) initial translation of every coarse run per target, metres (a predicted pose);
+    None: zero."""
     if len(src) < 3:
         return []
     if init_theta_rad is None:
@@ -73,6 +76,8 @@ def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConf
         nrm_rep = pad_targets(nrm, 0.0)[run_k]
     pose0 = np.zeros((len(tgt_rep), 3))
     pose0[:, 2] = starts[run_k, run_j]
+    if init_xy_m is not None:
+        pose0[:, :2] = np.asarray(init_xy_m, np.float64)[usable][run_k]
     coarse_src = src
     if cfg.coarse_source_points and len(src) > cfg.coarse_source_points:
         coarse_src = src[np.round(np.linspace(0.0, len(src) - 1, cfg.coarse_source_points)).astype(np.int64)]

@@ -50,6 +50,7 @@ class ScanStore:
         self._desc = np.zeros((64, cfg.descriptor_size), np.float32)
         self._desc_sq = np.zeros(64, np.float32)  # |desc|² per stored frame (global search)
         self._travel = np.zeros(64, np.float64)
+        self._odom = np.zeros((64, 3), np.float64)  # dead-reckoned (x_m, y_m, theta_rad) per frame
         self._pts: list[np.ndarray] = []
         self._nrm: list[np.ndarray] = []
         self._node_frames: dict[int, list[int]] = {}
@@ -61,18 +62,21 @@ class ScanStore:
         return len(self.seqs)
 
     def add(self, seq: int, node_id: int, travelled_m: float, desc: np.ndarray, pts: np.ndarray,
-            profile: np.ndarray | None = None, odom_heading_rad: float = 0.0) -> None:
+            profile: np.ndarray | None = None, odom_heading_rad: float = 0.0,
+            odom_xy_m: tuple[float, float] = (0.0, 0.0)) -> None:
         """Append one frame (desc: (descriptor_size,), pts: (m, 2) metres, profile: (n_bins,) float16
-        polar profile of `hiermap.verify.freespace`, or None: not kept; odom_heading_rad: the frame's
-        dead-reckoned heading, `Label.odom_pose[2]`)."""
+        polar profile of `hiermap.verify.freespace`, or None: not kept; odom_heading_rad / odom_xy_m:
+        the frame's dead-reckoned pose, `Label.odom_pose`). Frames are added in travel order."""
         i = len(self.seqs)
         if i == len(self._desc):
             self._desc = np.concatenate([self._desc, np.zeros_like(self._desc)])
             self._desc_sq = np.concatenate([self._desc_sq, np.zeros_like(self._desc_sq)])
             self._travel = np.concatenate([self._travel, np.zeros_like(self._travel)])
+            self._odom = np.concatenate([self._odom, np.zeros_like(self._odom)])
         self._desc[i] = desc
         self._desc_sq[i] = float(np.dot(self._desc[i], self._desc[i]))
         self._travel[i] = float(travelled_m)
+        self._odom[i] = (float(odom_xy_m[0]), float(odom_xy_m[1]), float(odom_heading_rad))
         self._pts.append(np.asarray(pts, np.float32))
         self._nrm.append(normals(np.asarray(pts, np.float64))[0].astype(np.float32))
         self.seqs.append(int(seq))
@@ -114,6 +118,17 @@ class ScanStore:
         exact = ((self._desc[top] - q) ** 2).sum(axis=1)
         return [int(i) for i in top[np.lexsort((top, exact))]]
 
+    def odom_window(self, i: int, chain_m: float, max_travel_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Stored indices (w,) int64 whose odometric travel is within chain_m of stored frame i's and at
+        most max_travel_m (i itself included when it qualifies), and their dead-reckoned poses (w, 3)
+        (x_m, y_m, theta_rad): the stretch of the same pass around i, where odometry is accurate."""
+        n = len(self.seqs)
+        t = self._travel[:n]
+        lo = int(np.searchsorted(t, t[i] - chain_m, side="left"))
+        hi = int(np.searchsorted(t, min(t[i] + chain_m, max_travel_m), side="right"))
+        idx = np.arange(lo, max(lo, hi), dtype=np.int64)
+        return idx, self._odom[idx]
+
     def node_of(self, i: int) -> int:
         """Node id of stored frame i."""
         return self._node[i]
@@ -121,6 +136,10 @@ class ScanStore:
     def normals_of(self, i: int) -> np.ndarray:
         """(m, 2) float64 unit normals of stored frame i's points (zero rows: no normal)."""
         return self._nrm[i].astype(np.float64)
+
+    def odom_of(self, i: int) -> np.ndarray:
+        """(3,) dead-reckoned pose (x_m, y_m, theta_rad) of stored frame i."""
+        return self._odom[i].copy()
 
     def odom_heading_of(self, i: int) -> float:
         """Dead-reckoned heading (rad) of stored frame i."""

@@ -38,6 +38,7 @@ from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
 from hiermap.verify.freespace import erode, freespace_scored, polar_profile
+from hiermap.verify.nearest import chain_ranked, compose, nearest_in_chain, pose_in, relative_poses, wrap
 from hiermap.verify.register import Registration, initial_rotations, register_top
 from hiermap.verify.store import ScanStore, descriptor, points
 
@@ -52,6 +53,9 @@ class Verifier:
         self._node_submap: dict[int, int] = {}
         self._cur_profile: np.ndarray | None = None
         self._cur_odom = (0.0, 0.0)  # travelled_m, odometric heading of the frame being verified
+        self._cur_pose = np.zeros(3)  # dead-reckoned pose of the frame being verified
+        self._matched_index = -1
+        self._prev: tuple[int, np.ndarray, np.ndarray, float] | None = None  # (stored i, T, odom, conf)
 
     def _check(self, frame: Frame, label: Label, belief: Belief) -> None:
         seq = int(frame.seq)
@@ -79,11 +83,18 @@ class Verifier:
         ver = Verification(seq=int(frame.seq))
         max_travel_m = label.travelled_m - cfg.exclusion_m
         claim = bool(belief.relocalized and belief.node_id >= 0)
-        if claim or cfg.global_frames > 0:
-            self._cur_odom = (float(label.travelled_m), float(np.asarray(label.odom_pose)[2]))
+        odom = np.asarray(label.odom_pose, np.float64)
+        self._cur_pose = odom
+        if claim or cfg.global_frames > 0 or self._prev is not None:
+            self._cur_odom = (float(label.travelled_m), float(odom[2]))
             ver = self._verify(belief, claim, max_travel_m, desc, pts)
-        self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts, prof,
-                       float(np.asarray(label.odom_pose)[2]))
+        self._prev = None
+        if (cfg.propagate_frames > 0 and ver.node_id >= 0 and ver.matched_seq >= 0
+                and ver.confidence >= cfg.propagate_min_conf):
+            self._prev = (self._matched_index, np.asarray(ver.T_matched_scan, np.float64), odom,
+                          float(ver.confidence))
+        self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts, prof, float(odom[2]),
+                       (float(odom[0]), float(odom[1])))
         self._node_submap.setdefault(int(label.node_id), int(label.submap_id))
         return ver
 
@@ -137,6 +148,38 @@ class Verifier:
             owner.append((node, prior))
         return idx, owner
 
+    def _propagated_candidates(self, belief: Belief, max_travel_m: float, taken: list[int]
+                               ) -> tuple[list[int], list[tuple[int, float]], list[np.ndarray]]:
+        """Match propagation: the `propagate_frames` stored frames (not in `taken`) nearest to the pose
+        the previous frame's registration predicts for this frame (its pose in the matched frame ∘ the
+        odometry since), searched within `propagate_chain_m` of travel of the previous match; prior as
+        the global candidates'; and the predicted pose (3,) in each one's frame (the ICP's start)."""
+        cfg = self.cfg
+        assert self._prev is not None
+        i_prev, T_prev, odom_prev, _ = self._prev
+        step = relative_poses(odom_prev, self._cur_pose[None])[0]
+        T_pred = compose(T_prev, step)
+        w, odom_w = self.store.odom_window(i_prev, cfg.propagate_chain_m, max_travel_m)
+        post: dict[int, float] = {int(t.node_id): float(t.prob) for t in belief.topk}
+        if belief.relocalized and belief.node_id >= 0:
+            post[int(belief.node_id)] = float(belief.prob)
+        seen = set(taken)
+        idx: list[int] = []
+        owner: list[tuple[int, float]] = []
+        init: list[np.ndarray] = []
+        odom_prev_match = self.store.odom_of(i_prev)
+        for i in chain_ranked(w, odom_w, odom_prev_match, T_pred, cfg.nearest_radius_m,
+                              cfg.nearest_heading_rad, cfg.propagate_frames + len(seen)):
+            if i in seen:
+                continue
+            node = self.store.node_of(i)
+            idx.append(i)
+            owner.append((node, max(post.get(node, 0.0), cfg.global_prior)))
+            init.append(pose_in(relative_poses(odom_prev_match, self.store.odom_of(i)[None])[0], T_pred))
+            if len(idx) >= cfg.propagate_frames:
+                break
+        return idx, owner, init
+
     def _verify(self, belief: Belief, claim: bool, max_travel_m: float, desc: np.ndarray, pts: np.ndarray
                 ) -> Verification:
         cfg = self.cfg
@@ -146,6 +189,12 @@ class Verifier:
         idx, owner = self._filter_candidates(belief, max_travel_m, desc) if claim else ([], [])
         if cfg.global_confidence == "max":
             owner = [(n, max(p, cfg.global_prior) if cfg.global_frames > 0 else p) for n, p in owner]
+        init: dict[int, np.ndarray] = {}  # candidate position -> predicted pose (ICP start)
+        if self._prev is not None:
+            pi, po, pp = self._propagated_candidates(belief, max_travel_m, idx)
+            if cfg.propagate_init:
+                init = {len(idx) + k: p for k, p in enumerate(pp)}
+            idx, owner = idx + pi, owner + po
         if cfg.global_frames > 0:
             gi, go = self._global_candidates(belief, max_travel_m, desc, idx)
             idx, owner = idx + gi, owner + go
@@ -159,8 +208,17 @@ class Verifier:
                 gone = np.maximum(0.0, travel_m - np.array([self.store.travelled_m[i] for i in idx]))
                 d = cfg.heading_tol_rad + cfg.heading_drift_rad_per_m * gone
                 starts = np.where(e - d[:, None] > cfg.heading_prune_rad, np.nan, starts)
+        init_xy = None
+        if init and idx:
+            if starts is None:
+                starts = initial_rotations(np.zeros(len(idx)), cfg)
+            init_xy = np.zeros((len(idx), 2))
+            for k, p in init.items():
+                starts[k] = wrap(p[2] + np.asarray(cfg.init_rotations_rad, np.float64))
+                init_xy[k] = p[:2]
         regs = register_top(src, [self.store.points_of(i) for i in idx], cfg,
-                            [self.store.normals_of(i) for i in idx], cfg.refine_top, starts) if idx else []
+                            [self.store.normals_of(i) for i in idx], cfg.refine_top, starts,
+                            init_xy) if idx else []
         reg, conf = self._pick(regs, idx, owner, pts, belief)
         if reg is None:  # the named node has no usable stored frame outside the exclusion window
             if not claim:
@@ -169,10 +227,21 @@ class Verifier:
                                 submap_id=int(belief.submap_id))
         i = idx[reg.index]
         node, prob = owner[reg.index]
+        pose = reg.pose
+        if cfg.nearest_chain_m > 0 or cfg.nearest_box_decay > 0:
+            w, odom_w = self.store.odom_window(i, cfg.nearest_chain_m, max_travel_m)
+            i2, pose, ratio = nearest_in_chain(w, odom_w, i, self.store.odom_of(i), reg.pose,
+                                               cfg.nearest_radius_m, cfg.nearest_heading_rad)
+            if i2 != i:
+                i = i2
+                node = self.store.node_of(i)
+            if cfg.nearest_box_decay > 0:
+                conf *= float(np.exp(-(max(0.0, ratio - 1.0) / cfg.nearest_box_decay) ** 2))
+        self._matched_index = i
         submap = (int(belief.submap_id) if claim and node == belief.node_id
                   else self._node_submap.get(node, NO_NODE))
         return Verification(seq=int(belief.seq), node_id=node, submap_id=submap,
-                            matched_seq=self.store.seqs[i], T_matched_scan=reg.pose,
+                            matched_seq=self.store.seqs[i], T_matched_scan=pose,
                             inlier_ratio=reg.inlier_ratio, rms_m=reg.rms_m,
                             score=reg.score, confidence=float(conf))
 
