@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import subprocess
 import sys
 import time
@@ -48,22 +49,60 @@ def offline_fps(recording: str, limit: int | None, verify: bool = True) -> dict[
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+def process_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system, every thread) a live process has used, from /proc/<pid>/stat;
+    NaN when the process is gone or /proc is not there."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / _CLK_TCK
+
+
+_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def cpu_per_frame(before: dict[str, float], after: dict[str, float], frames: int) -> dict[str, float]:
+    """Per process: CPU ms per frame between two `process_cpu_s` snapshots (name -> seconds)."""
+    return {name: (after[name] - before.get(name, 0.0)) * 1e3 / max(frames, 1) for name in after}
+
+
+def cpu_snapshot(system: Any) -> dict[str, float]:
+    """CPU seconds of every child of the system (router, services, ingest) and of this process
+    (the launcher: observer + bench), by child name."""
+    snap = {c.name: process_cpu_s(c.proc.pid) for c in system.group.children}
+    snap["launcher (observer)"] = time.process_time()
+    return snap
+
+
 def distributed(
     recording: str, args: list[str], timeout_s: float = 600.0, services: tuple[str, ...] = PIPELINE
 ) -> dict[str, Any]:
-    """One replay through router + `services` (default: the whole pipeline) + ingest `args`."""
+    """One replay through router + `services` (default: the whole pipeline) + ingest `args`. Also
+    the CPU ms per frame of every process during the replay (`cpu_ms_per_frame`): the services from
+    the ingest's start, the ingest itself from its first belief on (its start-up reads and encodes
+    the whole recording), so the figures are the steady-state cost of pushing frames through."""
     with start_system(["ugv1"], services=services) as system:
+        before = cpu_snapshot(system)
         system.start_service(
             "ingest", "ugv1", ["--replay", recording, "--wait-for", ",".join(services), *args]
         )
         obs = system.observer
+        obs.wait_for(lambda: "ugv1" in obs.belief_seq, timeout_s, "the first belief", system.group.check)
+        before["ugv1/ingest"] = process_cpu_s(system.children["ugv1/ingest"].proc.pid)
+        first_belief = obs.belief_seq.get("ugv1", 0)
         obs.wait_for(
             lambda: obs.counter("ugv1/ingest", "done", 0) == 1, timeout_s, "ingest done", system.group.check
         )
+        after = cpu_snapshot(system)
         d = obs.diag["ugv1/ingest"]
         # the final diag is published at once when done; its latency stats cover the last 2000 frames
         frames = int(d.counters["frames"])
         seconds = d.counters["replay_ms"] / 1e3
+        cpu = cpu_per_frame(before, after, frames)
+        ingest_frames = max(frames - first_belief, 1)  # the ingest's share: frames after its first belief
+        cpu["ugv1/ingest"] = (after["ugv1/ingest"] - before["ugv1/ingest"]) * 1e3 / ingest_frames
         result = {
             "frames": frames,
             "seconds": seconds,
@@ -72,6 +111,8 @@ def distributed(
             "latency_p99_ms": d.latency_p99_ms,
             "latency_max_ms": d.latency_max_ms,
             "latency_count": d.latency_count,
+            "cpu_ms_per_frame": cpu,
+            "cpu_ms_per_frame_total": sum(v for k, v in cpu.items() if not k.endswith("/verify")),
         }
         if "verify" in services:
             result["verify"] = verify_figures(system, int(d.counters["last_frame_seq"]), frames, timeout_s)
@@ -167,7 +208,29 @@ def run_bench(
     console.print(table)
     if "verify" in thr and "verify" in lat:
         console.print(verify_table(thr["verify"], lat["verify"], hz))
+    console.print(cpu_table(thr, off_hot))
     return result
+
+
+def cpu_table(thr: dict[str, Any], off_hot: dict[str, float]) -> Any:
+    """Where the CPU of the --rate max run goes: ms of CPU per frame per process (all its threads),
+    the total without verify (it runs SCHED_IDLE on spare CPU, off the frame → belief path) beside
+    the offline runner's ms per frame without verify (one process does all the numerics)."""
+    from rich.table import Table
+
+    cpu = thr["cpu_ms_per_frame"]
+    total = thr["cpu_ms_per_frame_total"]
+    table = Table(title=f"CPU ms per frame by process at --rate max ({thr['frames']} frames)")
+    for col in ("process", "CPU ms/frame", "share"):
+        table.add_column(col, justify="left" if col == "process" else "right")
+    for name, ms in sorted(cpu.items(), key=lambda kv: -kv[1]):
+        idle = name.endswith("/verify")
+        share = "SCHED_IDLE, not in the total" if idle else f"{ms / total:.0%}" if total else ""
+        table.add_row(name, f"{ms:.3f}", share)
+    table.add_row("total without verify", f"{total:.3f}", "100%")
+    if off_hot.get("fps"):
+        table.add_row("offline run_batch without verify (one process)", f"{1e3 / off_hot['fps']:.3f}", "")
+    return table
 
 
 def verify_table(thr: dict[str, float], lat: dict[str, float], hz: float) -> Any:

@@ -78,7 +78,11 @@ def run_service(name: str, **overrides: Any) -> None:
         runtime.run()
         return
     import cProfile  # developer aid: the main loop's profile, written on a clean stop
+    import time
 
-    with cProfile.Profile() as prof:
+    # HIERMAP_PROFILE_CLOCK=cpu: the main thread's CPU time (time.thread_time) instead of wall time, so
+    # waiting (and being descheduled on a busy machine) does not count: where the CPU per frame goes
+    cpu_clock = os.environ.get("HIERMAP_PROFILE_CLOCK", "wall") == "cpu"
+    with cProfile.Profile(time.thread_time) if cpu_clock else cProfile.Profile() as prof:
         runtime.run()
     prof.dump_stats(os.path.join(profile_dir, f"{settings.vehicle}_{name}.prof"))

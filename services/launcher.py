@@ -63,6 +63,7 @@ def wait_port(endpoint: str, deadline_s: float, alive: Callable[[], None] = lamb
 
 
 SINGLE_THREAD_BLAS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+CHECK_PERIOD_S = 0.2  # `Observer.wait_for`: how often it looks for a dead child while it waits
 
 
 def child_env() -> dict[str, str]:
@@ -231,16 +232,20 @@ class Observer:
         self, predicate: Callable[[], bool], deadline_s: float, what: str, check: Callable[[], None]
     ) -> None:
         t_end = time.monotonic() + deadline_s
+        checked = 0.0
         with self.cond:
             while not predicate():
-                remaining = t_end - time.monotonic()
+                now = time.monotonic()
+                remaining = t_end - now
                 if remaining <= 0:
                     raise LaunchError(f"timed out after {deadline_s} s waiting for {what}")
-                self.cond.release()
-                try:
-                    check()
-                finally:
-                    self.cond.acquire()
+                if now - checked >= CHECK_PERIOD_S:  # not at every belief: it polls every child process
+                    checked = now
+                    self.cond.release()
+                    try:
+                        check()
+                    finally:
+                        self.cond.acquire()
                 self.cond.wait(min(0.25, remaining))
 
     def counter(self, name: str, key: str, default: int = -1) -> int:

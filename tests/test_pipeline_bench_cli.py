@@ -44,3 +44,46 @@ def test_bench_hops_traces_every_hop_of_a_short_replay() -> None:
     for name, p50, p90, n in data["hops"]:
         assert 0 < n <= 60 and 0 <= p50 <= p90, (name, p50, p90, n)
     assert max(n for *_, n in data["hops"]) >= 50
+
+
+def test_process_cpu_counts_this_process_and_nothing_for_a_gone_pid() -> None:
+    """`process_cpu_s` reads user + system CPU from /proc/<pid>/stat: it grows while this process
+    computes (clock ticks: wait on the condition with a deadline) and is NaN for a pid that is gone."""
+    import math
+    import time
+
+    from services.bench import cpu_per_frame, process_cpu_s
+
+    t0 = process_cpu_s(os.getpid())
+    deadline = time.monotonic() + 30
+    x = 0
+    while process_cpu_s(os.getpid()) <= t0 and time.monotonic() < deadline:
+        x += sum(range(10_000))
+    assert process_cpu_s(os.getpid()) > t0 and x > 0
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    assert math.isnan(process_cpu_s(gone.pid))
+    ms = cpu_per_frame({"a": 1.0, "b": 0.5}, {"a": 1.5, "b": 0.5, "c": 0.2}, frames=100)
+    assert ms == {"a": 5.0, "b": 0.0, "c": 2.0}
+
+
+def test_bench_pipeline_prints_the_cpu_table_of_every_process() -> None:
+    """`hiermap bench pipeline` end to end on 80 ACES frames: the JSON carries the CPU ms per frame
+    of every process of the --rate max run (router, each stage, the ingest, the launcher), summed
+    without verify in the total."""
+    import pytest
+
+    pytest.importorskip("zenoh")
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "services.cli", "bench", "pipeline", "recordings/aces.mcap"]
+    cmd += ["--limit", "80", "--latency-frames", "40", "--hz", "200", "--json"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    data = json.loads(res.stdout[res.stdout.index("{"):])
+    cpu = data["throughput"]["cpu_ms_per_frame"]
+    stages = ("segmentation", "eigenspace", "bayes", "lcai", "recorder", "verify")
+    wanted = {"router", "launcher (observer)", "ugv1/ingest"} | {f"ugv1/{s}" for s in stages}
+    assert wanted <= set(cpu), cpu
+    assert all(v >= 0 for v in cpu.values()) and cpu["ugv1/eigenspace"] > 0, cpu
+    total = data["throughput"]["cpu_ms_per_frame_total"]
+    assert abs(total - sum(v for k, v in cpu.items() if k != "ugv1/verify")) < 1e-9
