@@ -139,7 +139,7 @@ class IngestStage(StageLogic):
     def outputs(self) -> dict[str, str]:
         return {"frame": self.keys.frame}
 
-    # flow control: newest belief seen (a lean callback, no queue)
+    # flow control: newest belief seen (on the runtime's main loop; the publisher thread waits on `cond`)
     def _on_belief(self, sample: zenoh.Sample) -> None:
         try:
             belief = wire.decode(sample.payload.to_bytes(), str(sample.encoding), m.Belief)
@@ -207,8 +207,8 @@ class IngestStage(StageLogic):
         assert runtime.session is not None
         self.runtime = runtime
         self.trace = runtime.trace
-        self._sub = runtime.session.declare_subscriber(self.keys.belief, self._on_belief)
-        self._skip_sub = runtime.session.declare_subscriber(self.keys.skip_all, self._on_skip)
+        runtime.subscribe(self.keys.belief, self._on_belief)  # handled on the main loop (services/inbox.py)
+        runtime.subscribe(self.keys.skip_all, self._on_skip)
         self.resync(runtime)
         self._thread = threading.Thread(target=self._publish_all, name="ingest-publish", daemon=True)
         self._thread.start()

@@ -77,7 +77,7 @@ class RecorderStage(StageLogic):
         self._uav_base = f"{self.prefix}/uav/"
         self.marks = Watermarks()  # per key, held with an unbroken chain up to; resyncs fetch from there
 
-    # ---- intake (callback threads: lean, one lock) ----------------------------------------------
+    # ---- intake (the runtime's main loop; the lock is for the history queryable's threads) ----
     def _on_sample(self, sample: zenoh.Sample) -> int | None:
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
         return self.ingest(key, payload, str(sample.encoding), prev_of(sample))
@@ -205,10 +205,8 @@ class RecorderStage(StageLogic):
                 metadata={"source": "hiermap recorder"},
             )
         s = runtime.session
-        self._subs = [
-            s.declare_subscriber(f"{self.keys.base}/**", self._on_sample),
-            s.declare_subscriber(self.keys.all_uav_images, self._on_sample),
-        ]
+        runtime.subscribe(f"{self.keys.base}/**", self._on_sample)  # on the main loop (services/inbox.py)
+        runtime.subscribe(self.keys.all_uav_images, self._on_sample)
         self._q = s.declare_queryable(self.keys.query_history, self._on_history, complete=True)
         self.resync(runtime)
 

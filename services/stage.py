@@ -1,9 +1,12 @@
 """The generic stage process: subscribe → validate → join on seq → call the stage → publish.
 
 One `StageRuntime` per OS process. It owns the zenoh session, a liveliness token
-`<prefix>/<v>/alive/<service>`, a diag stream, the bounded inbox that every subscriber callback feeds
-(callbacks only enqueue bytes; decoding and the stage call happen on the one main loop, so stage state
-needs no lock and the order of work is the seq order), and one `Output` per published key.
+`<prefix>/<v>/alive/<service>`, a diag stream, the bounded `Inbox` (services/inbox.py: one zenoh FIFO
+channel per subscribed key, drained by the one main loop; no Python runs per sample on another
+thread, decoding and the stage call happen on the main loop, so stage state needs no lock and the
+order of work is the seq order), and one `Output` per published key. Stages with subscriptions of
+their own (ingest, recorder) declare them with `subscribe`, so their samples too are handled on the
+main loop.
 
 Recovery: every `Output` journals what it published and serves it back on its own key (queryable,
 `?from=&to=` or `?last=N`). A (re)started stage first subscribes, then asks each upstream output for
@@ -27,7 +30,6 @@ credit of a frame that will never get a belief.
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections.abc import Iterator
@@ -40,6 +42,7 @@ from hiermap.errors import HiermapError, InputError
 from services import wire
 from services.common import HopTrace
 from services.diag import Diag, diag_message
+from services.inbox import Inbox, Item
 from services.join import SeqJoiner
 from services.journal import BLOCK, RELIABLE, Output, parse_range, prev_of, query_params
 from services.process import install_stop_handlers, parent_alive
@@ -65,7 +68,6 @@ RESYNC_CONFIRM_S = 2.0  # the second resync after a burst of triggers
 RESYNC_TIMEOUT_S = 10.0  # a resync query that gets no final reply by then is retried (see get_all)
 RESYNC_RETRIES = 3
 
-Item = tuple[str, bytes, str, "int | None", float]  # stream, payload, encoding, prev seq, receive time
 
 
 @dataclass(frozen=True)
@@ -129,7 +131,7 @@ class StageRuntime:
         self.keys = keys
         self.diag = Diag(logic.name, settings.vehicle)
         self.stop = threading.Event()
-        self.inbox: queue.Queue[Item] = queue.Queue(maxsize=settings.queue_size)
+        self.inbox: Inbox  # created with the session (run)
         self.outputs: dict[str, Output] = {}
         self.session: zenoh.Session | None = None
         self._inputs = logic.inputs()
@@ -174,11 +176,10 @@ class StageRuntime:
                     session, self.keys.skip(self.logic.name), s.history_max, self.connected
                 )
                 self.outputs["skip"] = self.skip_output
-            subs = [
-                session.declare_subscriber(spec.key, self._callback(stream))
-                for stream, spec in self._inputs.items()
-            ]
-            subs.append(session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive))
+            self.inbox = Inbox(session, s.queue_size, self.stop)
+            for stream, spec in self._inputs.items():
+                self.inbox.subscribe(stream, spec.key)
+            subs = [session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive)]
             self.logic.setup(self)
             self._catch_up()
             token = session.liveliness().declare_token(self._own_token)
@@ -197,6 +198,7 @@ class StageRuntime:
                 token.undeclare()
                 for sub in subs:
                     sub.undeclare()
+                self.inbox.close()
         log.info("%s/%s stopped", s.vehicle, self.logic.name)
 
     # ---- reconnects and resync ------------------------------------------------------------------
@@ -274,25 +276,10 @@ class StageRuntime:
             self.diag.extra["recovered"] = self.diag.extra.get("recovered", 0) + new
             log.info("%s/%s: recovered %d samples of %s", self.settings.vehicle, self.logic.name, new, stream)
 
-    def _callback(self, stream: str):
-        inbox, stop = self.inbox, self.stop
-
-        def on_sample(sample: zenoh.Sample) -> None:
-            item = (
-                stream,
-                sample.payload.to_bytes(),
-                str(sample.encoding),
-                prev_of(sample),
-                time.monotonic(),
-            )
-            while not stop.is_set():
-                try:
-                    inbox.put(item, timeout=0.5)  # full inbox: block zenoh (back-pressure), never drop
-                    return
-                except queue.Full:
-                    continue
-
-        return on_sample
+    def subscribe(self, key: str, handler: Any) -> None:
+        """A subscription of the stage's own (not an `Input`): `handler(sample)` runs on the main loop
+        for each sample of `key` (call from `setup`)."""
+        self.inbox.subscribe(f"custom:{key}", key, handler)
 
     def get_all(self, selector: str) -> Iterator[zenoh.Sample]:
         """Every reply of every matching queryable (no consolidation), as they stream in. Bounded by
@@ -365,25 +352,42 @@ class StageRuntime:
 
     # ---- main loop ---------------------------------------------------------------------------
     def _loop(self) -> None:
+        inbox = self.inbox
+        woken: Item | None = None  # the sample that ended a wait (first of its channel)
         while not self.stop.is_set():
-            try:
-                item = self.inbox.get(timeout=0.05)
-            except queue.Empty:
+            items, n = inbox.drain(512)  # what is there, before joining: fewer min() scans
+            if woken is not None:
+                items.insert(0, woken)
+                n += 1
+                woken = None
+            if n:
+                for item in items:
+                    self._accept(item)
+                self._drain_ready()
                 self.logic.idle(self)
                 self._maybe_resync()
-                self._maybe_repair()
                 self._maybe_diag()
                 continue
-            self._accept(item)
-            for _ in range(512):  # drain what is there before joining: fewer min() scans
-                try:
-                    self._accept(self.inbox.get_nowait())
-                except queue.Empty:
-                    break
-            self._drain_ready()
             self.logic.idle(self)
             self._maybe_resync()
+            self._maybe_repair()
             self._maybe_diag()
+            if not self.stop.is_set():
+                woken = inbox.wait(self._wait_stream())
+
+    def _wait_stream(self) -> str | None:
+        """The input whose sample can release the next seq: a part the oldest pending seq lacks, else
+        (it is complete but held by the stage's `ready` rule) a joined part outside `required`, else
+        the first joined input. None: the inbox's first channel."""
+        waiting = self.joiner.waiting_for()
+        if waiting is not None:
+            if waiting[1]:
+                return waiting[1][0]
+            required = self.joiner.required
+            optional = [s for s, spec in self._inputs.items() if spec.joined and s not in required]
+            if optional:
+                return optional[0]
+        return next((s for s, spec in self._inputs.items() if spec.joined), None)
 
     def _accept(self, item: Item) -> bool:
         """Validate one sample and hand it to the joiner (or `on_side`); True when it was new."""
