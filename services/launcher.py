@@ -29,6 +29,7 @@ import zenoh
 from hiermap.errors import HiermapError, InputError
 from schemas import codec
 from schemas import messages as m
+from schemas.recording_peek import peek
 from services.catalog import PIPELINE
 from services.session import open_session, zenoh_config
 
@@ -64,6 +65,10 @@ def wait_port(endpoint: str, deadline_s: float, alive: Callable[[], None] = lamb
 
 SINGLE_THREAD_BLAS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 CHECK_PERIOD_S = 0.2  # `Observer.wait_for`: how often it looks for a dead child while it waits
+# a belief wakes the waiters at most this often (at --rate max ~1,000 a second would each wake the
+# launcher's main thread); waiters re-test their predicate every WAIT_POLL_S in any case
+NOTIFY_PERIOD_S = 0.01
+WAIT_POLL_S = 0.05
 
 
 def child_env() -> dict[str, str]:
@@ -168,36 +173,41 @@ class Observer:
         self.seen: dict[tuple[str, str], tuple[float, float]] = {}  # (vehicle, stream) -> first, newest
         self.max_verify_lag: dict[str, int] = {}  # newest belief seq - newest verification seq, max
         self.diag: dict[str, Any] = {}
+        self._notified = 0.0  # when a belief / verification last woke the waiters
         self._subs = [
             session.declare_subscriber(f"{prefix}/*/belief", self._on_belief),
             session.declare_subscriber(f"{prefix}/*/verify", self._on_verification),
             session.declare_subscriber(f"{prefix}/*/diag", self._on_diag),
         ]
 
-    def _newer(self, newest: dict[str, int], stream: str, msg: Any) -> None:
-        if msg.seq > newest.get(msg.vehicle, -1):
+    def _newer(self, newest: dict[str, int], stream: str, vehicle: str, seq: int) -> None:
+        if seq > newest.get(vehicle, -1):
             now = time.monotonic()
-            newest[msg.vehicle] = msg.seq
-            self.seen[(msg.vehicle, stream)] = (self.seen.get((msg.vehicle, stream), (now, now))[0], now)
-            lag = self.belief_seq.get(msg.vehicle, -1) - self.verify_seq.get(msg.vehicle, -1)
-            self.max_verify_lag[msg.vehicle] = max(self.max_verify_lag.get(msg.vehicle, 0), lag)
-            self.cond.notify_all()
+            newest[vehicle] = seq
+            self.seen[(vehicle, stream)] = (self.seen.get((vehicle, stream), (now, now))[0], now)
+            lag = self.belief_seq.get(vehicle, -1) - self.verify_seq.get(vehicle, -1)
+            self.max_verify_lag[vehicle] = max(self.max_verify_lag.get(vehicle, 0), lag)
+            if now - self._notified >= NOTIFY_PERIOD_S:  # waiters poll every WAIT_POLL_S anyway
+                self._notified = now
+                self.cond.notify_all()
 
     def _on_belief(self, sample: zenoh.Sample) -> None:
+        # the header's seq and vehicle (framing checked, `peek`): this monitor tracks progress only,
+        # the stages validate every value they consume
         try:
-            b = codec.decode(sample.payload.to_bytes(), m.Belief)
+            f = peek(sample.payload.to_bytes(), m.Belief)
         except InputError:
             return
         with self.cond:
-            self._newer(self.belief_seq, "belief", b)
+            self._newer(self.belief_seq, "belief", f["vehicle"], f["seq"])
 
     def _on_verification(self, sample: zenoh.Sample) -> None:
         try:
-            v = codec.decode(sample.payload.to_bytes(), m.Verification)
+            f = peek(sample.payload.to_bytes(), m.Verification)
         except InputError:
             return
         with self.cond:
-            self._newer(self.verify_seq, "verify", v)
+            self._newer(self.verify_seq, "verify", f["vehicle"], f["seq"])
 
     def _on_diag(self, sample: zenoh.Sample) -> None:
         try:
@@ -246,7 +256,7 @@ class Observer:
                         check()
                     finally:
                         self.cond.acquire()
-                self.cond.wait(min(0.25, remaining))
+                self.cond.wait(min(WAIT_POLL_S, remaining))
 
     def counter(self, name: str, key: str, default: int = -1) -> int:
         d = self.diag.get(name)

@@ -56,10 +56,9 @@ def test_process_cpu_counts_this_process_and_nothing_for_a_gone_pid() -> None:
 
     t0 = process_cpu_s(os.getpid())
     deadline = time.monotonic() + 30
-    x = 0
     while process_cpu_s(os.getpid()) <= t0 and time.monotonic() < deadline:
-        x += sum(range(10_000))
-    assert process_cpu_s(os.getpid()) > t0 and x > 0
+        sum(range(10_000))
+    assert process_cpu_s(os.getpid()) > t0
     gone = subprocess.Popen([sys.executable, "-c", "pass"])
     gone.wait()
     assert math.isnan(process_cpu_s(gone.pid))
