@@ -597,3 +597,118 @@ def test_coarse_pass_on_thinned_targets_picks_the_match_of_the_full_pass(offset)
     assert a.index == b.index == 3 and a.score > 5
     np.testing.assert_allclose(b.pose, a.pose, atol=2e-3)
     assert b.score == pytest.approx(a.score, rel=0.02)
+
+
+# ---- nearest stored frame along the odometric chain, box factor, match propagation (issue #3, H-B) --
+def test_pose_algebra_round_trips() -> None:
+    from hiermap.verify.nearest import compose, pose_in, relative_poses
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        a, p = rng.uniform(-5, 5, 3), rng.uniform(-5, 5, 3)
+        a[2], p[2] = rng.uniform(-np.pi, np.pi, 2)
+        b = compose(a, p)  # p in a's frame, expressed in the parent frame
+        want = p - [0, 0, 2 * np.pi * round(p[2] / (2 * np.pi))]
+        np.testing.assert_allclose(relative_poses(a, b[None])[0], want, atol=1e-9)
+        np.testing.assert_allclose(pose_in(a, b), relative_poses(a, b[None])[0], atol=1e-9)
+        np.testing.assert_allclose(_rel(a, b), relative_poses(a, b[None])[0], atol=1e-9)
+
+
+def _pass_poses(n: int, step_m: float = 0.5) -> np.ndarray:
+    """(n, 3) dead-reckoned poses along a gentle arc, step_m apart."""
+    th = np.linspace(0.0, 0.8, n)
+    xy = np.cumsum(step_m * np.column_stack([np.cos(th), np.sin(th)]), axis=0)
+    return np.column_stack([xy, th])
+
+
+def test_nearest_in_chain_names_the_frame_the_registration_lands_on() -> None:
+    from hiermap.verify.nearest import nearest_in_chain, relative_poses
+    odom = _pass_poses(30)
+    idx = np.arange(30)
+    rng = np.random.default_rng(4)
+    for j, k in ((4, 10), (20, 14), (7, 7)):
+        noise = np.array([*rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.05, 0.05)])
+        T = relative_poses(odom[j], odom[k][None])[0] + noise  # the current sensor near frame k, seen from j
+        i, T_i, ratio = nearest_in_chain(idx, odom, j, odom[j], T, 3.0, 1.0)
+        assert abs(i - k) <= 1  # neighbours 0.5 m apart: the noise may tip it to one of them
+        np.testing.assert_allclose(T_i, relative_poses(odom[i], odom[k][None])[0] + 0, atol=0.6)
+        assert ratio < 0.25
+    # outside every frame's box (5 m to the side): ratio > 1; no window: the matched frame itself
+    T_far = np.array([0.0, 5.0, 0.0])
+    assert nearest_in_chain(idx, odom, 4, odom[4], T_far, 3.0, 1.0)[2] > 1.0
+    i, T_i, ratio = nearest_in_chain(idx[:0], odom[:0], 4, odom[4], T_far, 3.0, 1.0)
+    assert i == 4 and np.array_equal(T_i, T_far) and ratio == pytest.approx(5.0 / 3.0)
+
+
+def _olabel(seq: int, node: int, travelled_m: float, pose: np.ndarray) -> Label:
+    """Label with the full dead-reckoned pose (odometry = ground truth here)."""
+    return Label(seq=seq, submap_id=node // 4, node_id=node, submap_shift=False, node_shift=False,
+                 shift_reason="", delta_app=0.0, delta_heading_rad=0.0, travelled_m=travelled_m,
+                 odom_pose=np.asarray(pose, np.float64))
+
+
+def _straight_pass(v: Verifier, segs: np.ndarray, n: int, per_node: int, x0: float = 4.0, y: float = 7.0,
+                   seq0: int = 0, node0: int = 0, travel0: float = 0.0) -> list[np.ndarray]:
+    """Store n frames 0.5 m apart along +x (nodes of per_node frames) with unrelocalized beliefs."""
+    poses = []
+    for k in range(n):
+        pose = np.array([x0 + 0.5 * k, y, 0.0])
+        poses.append(pose)
+        seq = seq0 + k
+        v.step(_frame(seq, segs, pose), _olabel(seq, node0 + k // per_node, travel0 + 0.5 * k, pose),
+               _belief(seq))
+    return poses
+
+
+def test_the_named_node_is_the_one_nearest_to_the_registered_pose() -> None:
+    """The filter claims node 0 (frames 0-5); the current scan is at frame 6's place (node 1), 0.5 m
+    ahead of node 0's last frame. Registration to node 0 is right, but its frames are farther than the
+    nearest stored frame: with the chain on, node 1 and frame 6 are named, the pose composed into it."""
+    segs = _world(1)
+    outs = {}
+    for chain in (0.0, 6.0):
+        v = Verifier(VerifyConfig(global_frames=0, candidates="map", nearest_chain_m=chain,
+                                  propagate_frames=0))
+        poses = _straight_pass(v, segs, 16, 6)
+        q = poses[6] + np.array([0.1, 0.05, 0.05])
+        outs[chain] = v.step(_frame(100, segs, q), _olabel(100, 9, 60.0, q), _belief(100, node=0))
+    off, on = outs[0.0], outs[6.0]
+    assert off.node_id == 0 and off.matched_seq <= 5 and np.hypot(*off.T_matched_scan[:2]) > 0.5
+    assert off.score > 3 and off.inlier_ratio > 0.7
+    assert on.node_id == 1 and on.matched_seq == 6 and on.score == off.score
+    np.testing.assert_allclose(on.T_matched_scan, [0.1, 0.05, 0.05], atol=0.15)
+
+
+def test_a_registration_outside_the_protocol_box_loses_confidence() -> None:
+    """The current scan 1.6 m from the only stored frame: inside a 3 m box the box factor is 1, outside
+    a 1 m box it is ~0; the registration and the named frame are the same."""
+    segs = _world(1)
+    outs = {}
+    for radius in (3.0, 1.0):
+        v = Verifier(VerifyConfig(global_frames=0, candidates="map", nearest_chain_m=0.0, propagate_frames=0,
+                                  nearest_box_decay=0.05, nearest_radius_m=radius))
+        v.step(_frame(0, segs, POSE_A), _olabel(0, 0, 0.0, POSE_A), _belief(0))
+        q = POSE_A + np.array([1.5, 0.5, 0.1])
+        outs[radius] = v.step(_frame(1, segs, q), _olabel(1, 5, 50.0, q), _belief(1, node=0))
+    assert outs[3.0].matched_seq == outs[1.0].matched_seq == 0 and outs[3.0].score == outs[1.0].score > 1
+    assert outs[3.0].confidence == pytest.approx(0.9 * outs[3.0].score)
+    assert outs[1.0].confidence < 1e-6 * outs[3.0].confidence
+
+
+def test_a_confident_match_propagates_to_the_next_frame_the_filter_misnames() -> None:
+    """Frame 100 is verified at node 0 (claim right); at frame 101, 1 m on, the filter claims node 9,
+    another place (a different world), and the global search is off: only the propagated candidates
+    (the previous registration ∘ odometry) find node 1 / frame 12; without propagation the claim stays."""
+    segs, other = _world(1), _world(5)
+    outs = {}
+    for prop in (0, 2):
+        v = Verifier(VerifyConfig(global_frames=0, candidates="map", propagate_frames=prop,
+                                  nearest_chain_m=6.0, propagate_min_conf=0.5))
+        poses = _straight_pass(v, segs, 16, 6)
+        _straight_pass(v, other, 8, 4, seq0=20, node0=9, travel0=10.0)
+        q0 = poses[10] + np.array([0.1, 0.0, 0.0])
+        first = v.step(_frame(100, segs, q0), _olabel(100, 20, 60.0, q0), _belief(100, node=1))
+        assert first.node_id == 1 and first.confidence > 0.5
+        q1 = q0 + np.array([1.0, 0.0, 0.0])
+        outs[prop] = v.step(_frame(101, segs, q1), _olabel(101, 20, 61.0, q1), _belief(101, node=9))
+    assert outs[0].node_id == 9 or outs[0].confidence < 0.5 * outs[2].confidence
+    assert outs[2].node_id == 2 and abs(outs[2].matched_seq - 12) <= 1 and outs[2].score > 5

@@ -106,25 +106,33 @@ class VerifyConfig(BaseModel):
                                    "(cheaper coarse pass); 0: off")
     coarse_prune_keep: float = Field(0.7, ge=0, le=1, description="fraction of the best run's inlier ratio "
                                      "a coarse run needs to go on past coarse_prune_iter")
-    nearest_chain_m: float = Field(0.0, ge=0, description="name the stored frame nearest to the verified "
+    nearest_chain_m: float = Field(6.0, ge=0, description="name the stored frame nearest to the verified "
                                    "pose: the registration's pose composed with the dead-reckoned poses of "
                                    "the stored frames within this travel of the matched one (same pass; "
                                    "hiermap.verify.nearest), instead of the matched frame; 0: off")
     nearest_radius_m: float = Field(3.0, gt=0, description="distance scale of the nearest-frame metric "
                                     "max(d / nearest_radius_m, |dθ| / nearest_heading_rad)")
-    nearest_heading_rad: float = Field(1.0, gt=0, description="heading scale of the nearest-frame metric")
-    propagate_frames: int = Field(0, ge=0, description="match propagation: when the previous frame was "
-                                  "verified with confidence >= propagate_min_conf, also register the this "
+    nearest_heading_rad: float = Field(0.9, gt=0, description="heading scale of the nearest-frame metric")
+    propagate_frames: int = Field(2, ge=0, description="match propagation: when the previous frame was "
+                                  "verified with confidence >= propagate_min_conf, also register this "
                                   "many stored frames nearest to the pose predicted by that registration and "
                                   "the odometry between the two frames (revisits are runs); 0: off")
     propagate_min_conf: float = Field(0.5, ge=0, description="verified confidence of the previous frame "
                                       "needed to propagate its match")
+    propagate_gap: int = Field(3, ge=1, description="a confident match keeps being propagated for this many "
+                               "frames after it while no newer one replaces it (1: from the previous frame "
+                               "only)")
+    propagate_prior: float = Field(0.7, ge=0, le=1, description="posterior floor of a propagated candidate "
+                                   "(as global_prior for the global ones)")
+    propagate_refine: bool = Field(True, description="also refine the best propagated candidate when the "
+                                   "coarse pass ranks none of them among the refine_top (the highest "
+                                   "verified confidence then names the node)")
     propagate_chain_m: float = Field(6.0, gt=0, description="travel around the previous match searched for "
                                      "the frames nearest to the predicted pose")
     propagate_init: bool = Field(True, description="start the propagated candidates' ICP from the predicted "
                                  "pose (translation and rotation ± init_rotations_rad) instead of zero")
-    nearest_box_decay: float = Field(0.0, ge=0, description="confidence × exp(−(max(0, ratio − 1) / this)²), "
-                                     "ratio = the nearest-frame metric of the named frame: a registration "
-                                     "that puts the current sensor farther than nearest_radius_m or "
-                                     "nearest_heading_rad from every stored frame of that stretch says it is "
-                                     "not at a stored place; 0: off")
+    nearest_box_decay: float = Field(0.05, ge=0, description="confidence × exp(−(max(0, ratio − 1) / "
+                                     "this)²), ratio = the nearest-frame metric of the named frame: a "
+                                     "registration that puts the current sensor farther than "
+                                     "nearest_radius_m or nearest_heading_rad from every stored frame of "
+                                     "that stretch says it is not at a stored place; 0: off")

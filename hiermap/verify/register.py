@@ -45,15 +45,16 @@ def register_best(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyCon
 
 def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConfig,
                  target_normals: Sequence[np.ndarray] | None = None, n: int = 1,
-                 init_theta_rad: np.ndarray | None = None, init_xy_m: np.ndarray | None = None
-                 ) -> list[Registration]:
+                 init_theta_rad: np.ndarray | None = None, init_xy_m: np.ndarray | None = None,
+                 also_refine: Sequence[int] = ()) -> list[Registration]:
     """Like `register_best`, but refines the best start of each of the n best distinct targets (ranked
     by the coarse pass's inlier ratio, then RMS) and returns their registrations in that order (empty
     when nothing can be verified). init_theta_rad: (len(targets), s) initial rotations of the coarse
     runs per target, radians (see `initial_rotations`; NaN: no run from that start, a target without a
     finite start is not registered); None: cfg.init_rotations_rad for every target. init_xy_m:
     (len(targets), 2) initial translation of every coarse run per target, metres (a predicted pose);
-    None: zero."""
+    None: zero. also_refine: target indices of which the best one (by the same ranking) is refined
+    too when none of them is among the n (appended last)."""
     if len(src) < 3:
         return []
     if init_theta_rad is None:
@@ -101,6 +102,9 @@ def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConf
             picked.append(int(b))
             if len(picked) >= n:
                 break
+    extra = {usable.index(i) for i in also_refine if i in usable}
+    if extra and not extra & seen:
+        picked.append(int(next(b for b in order if int(run_k[b]) in extra)))
     out = []
     for b in picked:
         if cfg.refine_iter > 0 or coarse_src is not src:

@@ -55,7 +55,10 @@ class Verifier:
         self._cur_odom = (0.0, 0.0)  # travelled_m, odometric heading of the frame being verified
         self._cur_pose = np.zeros(3)  # dead-reckoned pose of the frame being verified
         self._matched_index = -1
-        self._prev: tuple[int, np.ndarray, np.ndarray, float] | None = None  # (stored i, T, odom, conf)
+        # last confident match, for propagation: (stored i, T_matched_scan, odom pose, step count)
+        self._prev: tuple[int, np.ndarray, np.ndarray, int] | None = None
+        self._n_steps = 0
+        self._reg_conf = 0.0  # verified confidence of this frame's match before the box factor
 
     def _check(self, frame: Frame, label: Label, belief: Belief) -> None:
         seq = int(frame.seq)
@@ -85,14 +88,17 @@ class Verifier:
         claim = bool(belief.relocalized and belief.node_id >= 0)
         odom = np.asarray(label.odom_pose, np.float64)
         self._cur_pose = odom
+        self._reg_conf = 0.0
         if claim or cfg.global_frames > 0 or self._prev is not None:
             self._cur_odom = (float(label.travelled_m), float(odom[2]))
             ver = self._verify(belief, claim, max_travel_m, desc, pts)
-        self._prev = None
-        if (cfg.propagate_frames > 0 and ver.node_id >= 0 and ver.matched_seq >= 0
-                and ver.confidence >= cfg.propagate_min_conf):
+        matched = ver.node_id >= 0 and ver.matched_seq >= 0
+        self._n_steps += 1
+        if cfg.propagate_frames > 0 and matched and self._reg_conf >= cfg.propagate_min_conf:
             self._prev = (self._matched_index, np.asarray(ver.T_matched_scan, np.float64), odom,
-                          float(ver.confidence))
+                          self._n_steps)
+        elif self._prev is not None and self._n_steps - self._prev[3] >= cfg.propagate_gap:
+            self._prev = None
         self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts, prof, float(odom[2]),
                        (float(odom[0]), float(odom[1])))
         self._node_submap.setdefault(int(label.node_id), int(label.submap_id))
@@ -174,7 +180,7 @@ class Verifier:
                 continue
             node = self.store.node_of(i)
             idx.append(i)
-            owner.append((node, max(post.get(node, 0.0), cfg.global_prior)))
+            owner.append((node, max(post.get(node, 0.0), cfg.propagate_prior)))
             init.append(pose_in(relative_poses(odom_prev_match, self.store.odom_of(i)[None])[0], T_pred))
             if len(idx) >= cfg.propagate_frames:
                 break
@@ -190,8 +196,10 @@ class Verifier:
         if cfg.global_confidence == "max":
             owner = [(n, max(p, cfg.global_prior) if cfg.global_frames > 0 else p) for n, p in owner]
         init: dict[int, np.ndarray] = {}  # candidate position -> predicted pose (ICP start)
+        prop: set[int] = set()  # candidate positions of the propagated frames
         if self._prev is not None:
             pi, po, pp = self._propagated_candidates(belief, max_travel_m, idx)
+            prop = set(range(len(idx), len(idx) + len(pi)))
             if cfg.propagate_init:
                 init = {len(idx) + k: p for k, p in enumerate(pp)}
             idx, owner = idx + pi, owner + po
@@ -218,7 +226,7 @@ class Verifier:
                 init_xy[k] = p[:2]
         regs = register_top(src, [self.store.points_of(i) for i in idx], cfg,
                             [self.store.normals_of(i) for i in idx], cfg.refine_top, starts,
-                            init_xy) if idx else []
+                            init_xy, sorted(prop) if cfg.propagate_refine else ()) if idx else []
         reg, conf = self._pick(regs, idx, owner, pts, belief)
         if reg is None:  # the named node has no usable stored frame outside the exclusion window
             if not claim:
@@ -235,6 +243,7 @@ class Verifier:
             if i2 != i:
                 i = i2
                 node = self.store.node_of(i)
+            self._reg_conf = float(conf)
             if cfg.nearest_box_decay > 0:
                 conf *= float(np.exp(-(max(0.0, ratio - 1.0) / cfg.nearest_box_decay) ** 2))
         self._matched_index = i
