@@ -712,3 +712,41 @@ def test_a_confident_match_propagates_to_the_next_frame_the_filter_misnames() ->
         outs[prop] = v.step(_frame(101, segs, q1), _olabel(101, 20, 61.0, q1), _belief(101, node=9))
     assert outs[0].node_id == 9 or outs[0].confidence < 0.5 * outs[2].confidence
     assert outs[2].node_id == 2 and abs(outs[2].matched_seq - 12) <= 1 and outs[2].score > 5
+
+
+def test_a_predicted_start_reaches_an_offset_the_zero_start_cannot_and_is_refined_on_request() -> None:
+    """A scan 2.5 m and 0.3 rad from the stored one: ICP from zero (1 m gate) does not get there, from
+    the predicted pose it does; `also_refine` adds the best run of the listed targets to the refined
+    ones when the coarse ranking puts another target first."""
+    from hiermap.verify.register import register_top
+    from hiermap.verify.store import points
+    segs, cfg = _world(1), VerifyConfig()
+    stored = points(_frame(0, segs, POSE_A), cfg.max_stored_points, cfg.max_point_range_m)
+    cur_pose = POSE_A + np.array([2.2, 1.2, 0.3])
+    src = points(_frame(1, segs, cur_pose), cfg.max_source_points, cfg.max_point_range_m)
+    want = _rel(POSE_A, cur_pose)
+    zero = register_top(src, [stored], cfg)[0]
+    assert np.hypot(*(zero.pose[:2] - want[:2])) > 0.5
+    starts = np.asarray([want[2] + np.asarray(cfg.init_rotations_rad)])
+    pred = register_top(src, [stored], cfg, None, 1, starts, np.asarray([want[:2] + [0.2, -0.2]]))[0]
+    np.testing.assert_allclose(pred.pose[:2], want[:2], atol=0.05)
+    assert pred.score > 5 * max(zero.score, 1e-9)
+    same = points(_frame(2, segs, cur_pose + np.array([0.05, 0.0, 0.0])), cfg.max_stored_points,
+                  cfg.max_point_range_m)  # target 0 (near-identical scan) ranks first
+    two = register_top(src, [same, stored], cfg, None, 1)
+    assert [r.index for r in two] == [0]
+    both = register_top(src, [same, stored], cfg, None, 1, also_refine=[1])
+    assert [r.index for r in both] == [0, 1] and both[0].pose.tolist() == two[0].pose.tolist()
+
+
+def test_odom_window_is_the_travel_stretch_around_a_frame_outside_the_exclusion() -> None:
+    from hiermap.verify.store import ScanStore
+    s = ScanStore(VerifyConfig())
+    pts = np.column_stack([np.linspace(1, 5, 20), np.linspace(-2, 2, 20)])
+    for k in range(100):
+        s.add(k, k // 10, 0.5 * k, np.zeros(32, np.float32), pts, None, 0.01 * k, (0.5 * k, 0.0))
+    idx, odom = s.odom_window(40, 3.0, 1e9)
+    assert idx.tolist() == list(range(34, 47)) and np.allclose(odom[:, 0], 0.5 * idx)
+    idx, _ = s.odom_window(40, 3.0, 21.0)  # frames farther than max_travel_m are excluded
+    assert idx.tolist() == list(range(34, 43))
+    np.testing.assert_allclose(s.odom_of(7), [3.5, 0.0, 0.07])
