@@ -32,6 +32,13 @@ class ServiceSettings(BaseSettings):
     catchup_timeout_s: float = Field(120.0, gt=0, description="Deadline of one history query.")
     parent_pid: int | None = Field(None, description="Stop when this process is gone (set by `hiermap up`).")
     nice: int | None = Field(None, ge=0, le=19, description="CPU niceness (default: 5 off the frame path).")
+    batch_s: float | None = Field(
+        None,
+        ge=0,
+        le=1,
+        description="After a wake-up, wait this long before draining the inbox, so one wake-up takes a "
+        "batch (default: 0.02 s for recorder and lcai, off the frame path; 0 elsewhere).",
+    )
 
     @field_validator("prefix", "vehicle")
     @classmethod

@@ -84,6 +84,10 @@ class StageLogic:
     """What one stage does; the runtime does everything else. Subclasses override the hooks."""
 
     name: ClassVar[str] = ""
+    # Off the frame -> belief path (nobody waits for its output at once): after a wake-up the loop
+    # waits this long before draining, so one wake-up takes a batch instead of one sample and the
+    # process does not compete for the CPU at every sample of a frame (settings.batch_s overrides).
+    batch_s: ClassVar[float] = 0.0
 
     def inputs(self) -> dict[str, Input]:
         return {}
@@ -153,6 +157,7 @@ class StageRuntime:
         self._confirm_at: float | None = None
         self._gone: set[str] = set()  # liveliness tokens seen going away (zenoh callback thread)
         self.trace = HopTrace.from_env(settings.vehicle, logic.name)  # None unless HIERMAP_TRACE_DIR
+        self.batch_s = logic.batch_s if settings.batch_s is None else settings.batch_s
 
     # ---- lifecycle -------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -374,6 +379,8 @@ class StageRuntime:
             self._maybe_diag()
             if not self.stop.is_set():
                 woken = inbox.wait(self._wait_stream())
+                if self.batch_s:
+                    self.stop.wait(self.batch_s)
 
     def _wait_stream(self) -> str | None:
         """The input whose sample can release the next seq: a part the oldest pending seq lacks, else
