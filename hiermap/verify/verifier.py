@@ -21,8 +21,15 @@ the filter on every frame, in seq order:
    with a tolerance that grows with the travel between them), optionally times the prior of the
    named node (`confidence`): the filter's posterior, floored at `global_prior` when the global
    search is on (`global_confidence`); with `refine_top` > 1 the highest such confidence names it;
-3. the current frame is stored under its own node (`label.node_id`) for later frames, with its polar
-   profile (free space) and odometric heading.
+3. the verified claim names the stored frame nearest to the registered pose among the matched
+   frame's stretch of the same pass (`nearest`: the registration composed with the dead-reckoned
+   poses of the frames within `nearest_chain_m`), and the confidence is multiplied by a box factor
+   that drops a registration putting the sensor farther than `nearest_radius_m` /
+   `nearest_heading_rad` from every frame of that stretch;
+4. a confident match is propagated (`propagate`): for the next `propagate_gap` frames the stored
+   frames nearest to the pose it predicts (∘ odometry) are candidates too, started at that pose;
+5. the current frame is stored under its own node (`label.node_id`) for later frames, with its polar
+   profile (free space) and dead-reckoned pose.
 
 Bad input (duplicate/out-of-order seq, label/belief seq differing from the frame's) raises
 `FrameRejected` before any state changes. The stage is deterministic (no randomness, stable sorts).
@@ -38,7 +45,8 @@ from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
 from hiermap.verify.freespace import erode, freespace_scored, polar_profile
-from hiermap.verify.nearest import chain_ranked, compose, nearest_in_chain, pose_in, relative_poses, wrap
+from hiermap.verify.nearest import nearest_in_chain
+from hiermap.verify.propagate import Anchor, predicted_starts, propagated_candidates
 from hiermap.verify.register import Registration, initial_rotations, register_top
 from hiermap.verify.store import ScanStore, descriptor, points
 
@@ -55,8 +63,7 @@ class Verifier:
         self._cur_odom = (0.0, 0.0)  # travelled_m, odometric heading of the frame being verified
         self._cur_pose = np.zeros(3)  # dead-reckoned pose of the frame being verified
         self._matched_index = -1
-        # last confident match, for propagation: (stored i, T_matched_scan, odom pose, step count)
-        self._prev: tuple[int, np.ndarray, np.ndarray, int] | None = None
+        self._prev: Anchor | None = None  # the last confident match, propagated (hiermap.verify.propagate)
         self._n_steps = 0
         self._reg_conf = 0.0  # verified confidence of this frame's match before the box factor
 
@@ -95,9 +102,9 @@ class Verifier:
         matched = ver.node_id >= 0 and ver.matched_seq >= 0
         self._n_steps += 1
         if cfg.propagate_frames > 0 and matched and self._reg_conf >= cfg.propagate_min_conf:
-            self._prev = (self._matched_index, np.asarray(ver.T_matched_scan, np.float64), odom,
-                          self._n_steps)
-        elif self._prev is not None and self._n_steps - self._prev[3] >= cfg.propagate_gap:
+            self._prev = Anchor(self._matched_index, np.asarray(ver.T_matched_scan, np.float64), odom,
+                                self._n_steps)
+        elif self._prev is not None and self._n_steps - self._prev.step >= cfg.propagate_gap:
             self._prev = None
         self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts, prof, float(odom[2]),
                        (float(odom[0]), float(odom[1])))
@@ -138,9 +145,7 @@ class Verifier:
         with (node, prior): the filter's posterior of that node (MAP or top-k; 0 if absent) floored at
         `global_prior` ("max"), or `global_prior` ("fixed")."""
         cfg = self.cfg
-        post: dict[int, float] = {int(t.node_id): float(t.prob) for t in belief.topk}
-        if belief.relocalized and belief.node_id >= 0:
-            post[int(belief.node_id)] = float(belief.prob)
+        post = _posteriors(belief)
         seen = set(taken)
         idx: list[int] = []
         owner: list[tuple[int, float]] = []
@@ -154,38 +159,6 @@ class Verifier:
             owner.append((node, prior))
         return idx, owner
 
-    def _propagated_candidates(self, belief: Belief, max_travel_m: float, taken: list[int]
-                               ) -> tuple[list[int], list[tuple[int, float]], list[np.ndarray]]:
-        """Match propagation: the `propagate_frames` stored frames (not in `taken`) nearest to the pose
-        the previous frame's registration predicts for this frame (its pose in the matched frame ∘ the
-        odometry since), searched within `propagate_chain_m` of travel of the previous match; prior as
-        the global candidates'; and the predicted pose (3,) in each one's frame (the ICP's start)."""
-        cfg = self.cfg
-        assert self._prev is not None
-        i_prev, T_prev, odom_prev, _ = self._prev
-        step = relative_poses(odom_prev, self._cur_pose[None])[0]
-        T_pred = compose(T_prev, step)
-        w, odom_w = self.store.odom_window(i_prev, cfg.propagate_chain_m, max_travel_m)
-        post: dict[int, float] = {int(t.node_id): float(t.prob) for t in belief.topk}
-        if belief.relocalized and belief.node_id >= 0:
-            post[int(belief.node_id)] = float(belief.prob)
-        seen = set(taken)
-        idx: list[int] = []
-        owner: list[tuple[int, float]] = []
-        init: list[np.ndarray] = []
-        odom_prev_match = self.store.odom_of(i_prev)
-        for i in chain_ranked(w, odom_w, odom_prev_match, T_pred, cfg.nearest_radius_m,
-                              cfg.nearest_heading_rad, cfg.propagate_frames + len(seen)):
-            if i in seen:
-                continue
-            node = self.store.node_of(i)
-            idx.append(i)
-            owner.append((node, max(post.get(node, 0.0), cfg.propagate_prior)))
-            init.append(pose_in(relative_poses(odom_prev_match, self.store.odom_of(i)[None])[0], T_pred))
-            if len(idx) >= cfg.propagate_frames:
-                break
-        return idx, owner, init
-
     def _verify(self, belief: Belief, claim: bool, max_travel_m: float, desc: np.ndarray, pts: np.ndarray
                 ) -> Verification:
         cfg = self.cfg
@@ -198,7 +171,8 @@ class Verifier:
         init: dict[int, np.ndarray] = {}  # candidate position -> predicted pose (ICP start)
         prop: set[int] = set()  # candidate positions of the propagated frames
         if self._prev is not None:
-            pi, po, pp = self._propagated_candidates(belief, max_travel_m, idx)
+            pi, po, pp = propagated_candidates(self.store, self._prev, self._cur_pose, _posteriors(belief),
+                                               cfg, max_travel_m, idx)
             prop = set(range(len(idx), len(idx) + len(pi)))
             if cfg.propagate_init:
                 init = {len(idx) + k: p for k, p in enumerate(pp)}
@@ -218,12 +192,7 @@ class Verifier:
                 starts = np.where(e - d[:, None] > cfg.heading_prune_rad, np.nan, starts)
         init_xy = None
         if init and idx:
-            if starts is None:
-                starts = initial_rotations(np.zeros(len(idx)), cfg)
-            init_xy = np.zeros((len(idx), 2))
-            for k, p in init.items():
-                starts[k] = wrap(p[2] + np.asarray(cfg.init_rotations_rad, np.float64))
-                init_xy[k] = p[:2]
+            starts, init_xy = predicted_starts(starts, init, len(idx), cfg)
         regs = register_top(src, [self.store.points_of(i) for i in idx], cfg,
                             [self.store.normals_of(i) for i in idx], cfg.refine_top, starts,
                             init_xy, sorted(prop) if cfg.propagate_refine else ()) if idx else []
@@ -236,6 +205,7 @@ class Verifier:
         i = idx[reg.index]
         node, prob = owner[reg.index]
         pose = reg.pose
+        self._reg_conf = float(conf)
         if cfg.nearest_chain_m > 0 or cfg.nearest_box_decay > 0:
             w, odom_w = self.store.odom_window(i, cfg.nearest_chain_m, max_travel_m)
             i2, pose, ratio = nearest_in_chain(w, odom_w, i, self.store.odom_of(i), reg.pose,
@@ -243,7 +213,6 @@ class Verifier:
             if i2 != i:
                 i = i2
                 node = self.store.node_of(i)
-            self._reg_conf = float(conf)
             if cfg.nearest_box_decay > 0:
                 conf *= float(np.exp(-(max(0.0, ratio - 1.0) / cfg.nearest_box_decay) ** 2))
         self._matched_index = i
@@ -287,3 +256,11 @@ class Verifier:
             if conf > best_conf:
                 best, best_conf = replace(reg, score=float(score)), conf
         return best, float(best_conf)
+
+
+def _posteriors(belief: Belief) -> dict[int, float]:
+    """The filter's posterior per node it lists (top-k, and the MAP node when relocalized)."""
+    post = {int(t.node_id): float(t.prob) for t in belief.topk}
+    if belief.relocalized and belief.node_id >= 0:
+        post[int(belief.node_id)] = float(belief.prob)
+    return post
