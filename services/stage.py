@@ -383,18 +383,21 @@ class StageRuntime:
                     self.stop.wait(self.batch_s)
 
     def _wait_stream(self) -> str | None:
-        """The input whose sample can release the next seq: a part the oldest pending seq lacks, else
-        (it is complete but held by the stage's `ready` rule) a joined part outside `required`, else
-        the first joined input. None: the inbox's first channel."""
-        waiting = self.joiner.waiting_for()
+        """The input to block on: the one whose sample can release the next seq, and of those the
+        one that comes last, so a seq costs one wake-up (the eigenspace's label comes after its
+        frame, bayes's eigenframe after its label: waking for the frame first was a second, cold
+        wake-up per frame on the critical path). The last part the oldest pending seq lacks; else
+        (complete but held by the `ready` rule) a joined part outside `required`; else the last
+        required input. None: the inbox's first channel (stages without joined inputs)."""
+        joiner = self.joiner
+        waiting = joiner.waiting_for()
         if waiting is not None:
             if waiting[1]:
-                return waiting[1][0]
-            required = self.joiner.required
-            optional = [s for s, spec in self._inputs.items() if spec.joined and s not in required]
+                return waiting[1][-1]
+            optional = [s for s, spec in self._inputs.items() if spec.joined and s not in joiner.required]
             if optional:
                 return optional[0]
-        return next((s for s, spec in self._inputs.items() if spec.joined), None)
+        return joiner.required[-1] if joiner.required else None
 
     def _accept(self, item: Item) -> bool:
         """Validate one sample and hand it to the joiner (or `on_side`); True when it was new."""
