@@ -383,21 +383,21 @@ class StageRuntime:
                     self.stop.wait(self.batch_s)
 
     def _wait_stream(self) -> str | None:
-        """The input to block on: the one whose sample can release the next seq, and of those the
-        one that comes last, so a seq costs one wake-up (the eigenspace's label comes after its
-        frame, bayes's eigenframe after its label: waking for the frame first was a second, cold
-        wake-up per frame on the critical path). The last part the oldest pending seq lacks; else
-        (complete but held by the `ready` rule) a joined part outside `required`; else the last
-        required input. None: the inbox's first channel (stages without joined inputs)."""
+        """The input to block on: a part the oldest pending seq lacks (the first), else (complete
+        but held by the `ready` rule) a joined part outside `required`, else the first required
+        input. None: the inbox's first channel (stages without joined inputs). The first, not the
+        last: the eigenspace decodes a frame while segmentation is still labelling it (on the other
+        core), which keeps that decode off the critical path; blocking on the label instead saved a
+        wake-up but no CPU outside the noise (docs/services.md)."""
         joiner = self.joiner
         waiting = joiner.waiting_for()
         if waiting is not None:
             if waiting[1]:
-                return waiting[1][-1]
+                return waiting[1][0]
             optional = [s for s, spec in self._inputs.items() if spec.joined and s not in joiner.required]
             if optional:
                 return optional[0]
-        return joiner.required[-1] if joiner.required else None
+        return joiner.required[0] if joiner.required else None
 
     def _accept(self, item: Item) -> bool:
         """Validate one sample and hand it to the joiner (or `on_side`); True when it was new."""
