@@ -299,8 +299,8 @@ def hop_breakdown(trace_dir: str, vehicle: str = "ugv1") -> list[tuple[str, floa
 def run_hops(recording: str, hz: float = 75.0, frames: int = 600, as_json: bool = False) -> list[Any]:
     """Where the frame → belief latency goes: a replay at `hz` with every service recording
     `HopTrace` timestamps (`HIERMAP_TRACE_DIR`), then p50 / p90 per hop (transport between two
-    processes, hand-off from the subscriber callback to the main loop + decode, `process()`, encode +
-    journal + put)."""
+    processes until the main loop takes the sample from its inbox, decode + the wait for the other
+    parts, `process()`, encode + journal + put)."""
     import os
     import tempfile
 

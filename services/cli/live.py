@@ -227,8 +227,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     ) -> None:
         """Where the frame → belief latency goes: replays at --hz with every service keeping hop
         timestamps (HIERMAP_TRACE_DIR), then prints p50 / p90 per hop — transport between two
-        processes, hand-off from the subscriber callback to the main loop + decode, process(),
-        encode + put — and the sum of the hop medians.
+        processes until the main loop takes the sample, decode + the wait for the other parts,
+        process(), encode + put — and the sum of the hop medians.
 
         Example: hiermap bench hops recordings/intel.mcap --hz 75 --frames 600
         """
