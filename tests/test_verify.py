@@ -225,7 +225,9 @@ def test_deterministic() -> None:
 def test_pipeline_runs_verify_after_the_filter_and_can_switch_it_off() -> None:
     frames = loop_frames(n_laps=2, n_beams=91, seed=3, length_m=40, width_m=24)
     for g in (5, 0):  # default (with the global search) and claim-only
-        vcfg = {"candidates": "neighbours", "global_frames": g}  # this test checks the chain-neighbour mode
+        # this test checks the chain-neighbour mode: no other candidate source (propagation) and the
+        # matched frame named (no nearest-frame naming, which may name the node after a neighbour)
+        vcfg = {"candidates": "neighbours", "global_frames": g, "propagate_frames": 0, "nearest_chain_m": 0.0}
         mapper = HierMapper(PipelineConfig.model_validate({"verify": vcfg}))
         manual = Verifier(VerifyConfig(**vcfg))
         n_found = 0
