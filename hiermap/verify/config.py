@@ -117,8 +117,9 @@ class VerifyConfig(BaseModel):
                                   "verified with confidence >= propagate_min_conf, also register this "
                                   "many stored frames nearest to the pose predicted by that registration and "
                                   "the odometry between the two frames (revisits are runs); 0: off")
-    propagate_min_conf: float = Field(0.2, ge=0, description="verified confidence (before the box factor) "
-                                      "a match needs to be propagated (0.2: docs/method-impl.md §5)")
+    propagate_min_conf: float = Field(0.5, ge=0, description="verified confidence (before the box factor) "
+                                      "a match needs to be propagated (0.2 gains CSAIL, loses one Intel "
+                                      "frame, ~1.1× the verify cost: docs/method-impl.md §5)")
     propagate_gap: int = Field(3, ge=1, description="a confident match keeps being propagated for this many "
                                "frames after it while no newer one replaces it (1: from the previous frame "
                                "only)")
