@@ -161,8 +161,13 @@ class Inbox:
                 return
 
     def close(self) -> None:
+        """Stop the waker and undeclare the channels; call before the session closes: a poke still
+        being put while the session closes makes the close fail ("Already borrowed") and the
+        process hang on its callback threads at exit."""
         self.stop.set()
         self._kick.set()
+        if self._waker is not None:
+            self._waker.join(10.0)
         for _stream, _key, sub, _handler in self.streams:
             sub.undeclare()
         self.streams.clear()
