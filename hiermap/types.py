@@ -156,7 +156,8 @@ class Verification:
     """Geometric verification of the filter's claim at one frame (hiermap.verify; not in the thesis).
 
     node_id: the node the verified claim names (NO_NODE: nothing to verify, e.g. not relocalized);
-    matched_seq: the stored frame of that node the current scan registered best to (-1 if none);
+    matched_seq: the stored frame nearest to the registered pose (the best registration's frame or a
+    neighbour on its pass, docs/method-impl.md §5; it names the node; -1 if none);
     T_matched_scan: (3,) pose (x_m, y_m, theta_rad) of the current scan in that stored frame's sensor
     frame; score: inlier_ratio / max(rms_m, floor) × the corridor, free-space, inlier-spread and
     odometric-heading factors (hiermap.verify, docs/method-impl.md §5), 0 when unverified;
