@@ -22,7 +22,8 @@ class Verification(WireMessage):
     """Geometric verification of the filter's claim at one frame.
 
     node_id / submap_id: the verified claim (NO_NODE = -1: nothing to verify); matched_seq: the stored
-    frame of that node the scan registered best to (-1 if none); T_matched_scan (3,) float64
+    frame nearest to the registered pose (the best registration's frame or a neighbour on its pass;
+    -1 if none); T_matched_scan (3,) float64
     (x_m, y_m, theta_rad): pose of the current scan in that stored frame's sensor frame;
     inlier_ratio in [0, 1]; rms_m >= 0 (RMS of the inliers, metres); score >= 0
     (inlier_ratio / max(rms_m, floor) x corridor factor^p, 0 when unverified); confidence: the score the
