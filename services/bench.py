@@ -254,21 +254,29 @@ def verify_table(thr: dict[str, float], lat: dict[str, float], hz: float) -> Any
     return table
 
 
-HOPS = (  # (row, from (service, event), to (service, event)) along frame -> belief
-    ("transport ingest → segmentation", ("ingest", "put:frame"), ("segmentation", "recv:frame")),
-    ("segmentation: hand-off + decode", ("segmentation", "recv:frame"), ("segmentation", "p0")),
-    ("segmentation: process()", ("segmentation", "p0"), ("segmentation", "p1")),
-    ("segmentation: encode + put", ("segmentation", "p1"), ("segmentation", "put:label")),
-    ("transport segmentation → eigenspace", ("segmentation", "put:label"), ("eigenspace", "recv:label")),
-    ("eigenspace: hand-off + decode", ("eigenspace", "recv:label"), ("eigenspace", "p0")),
-    ("eigenspace: process()", ("eigenspace", "p0"), ("eigenspace", "p1")),
-    ("eigenspace: encode + put", ("eigenspace", "p1"), ("eigenspace", "put:eigenframe")),
-    ("transport eigenspace → bayes", ("eigenspace", "put:eigenframe"), ("bayes", "recv:eigenframe")),
-    ("bayes: hand-off + decode", ("bayes", "recv:eigenframe"), ("bayes", "p0")),
-    ("bayes: process()", ("bayes", "p0"), ("bayes", "p1")),
-    ("bayes: encode + put", ("bayes", "p1"), ("bayes", "put:belief")),
-    ("transport bayes → ingest", ("bayes", "put:belief"), ("ingest", "belief")),
-)
+# the frame -> belief chain: (service, the input it waits for, the output it puts)
+CHAIN = (("segmentation", "frame", "label"), ("eigenspace", "label", "eigenframe"),
+         ("bayes", "eigenframe", "belief"))
+
+
+def _hops() -> tuple[tuple[str, tuple[str, str], tuple[str, str]], ...]:
+    """(row, from (service, event), to (service, event)) along frame -> belief: per stage the
+    transport from the previous put, decode + join, process(), encode + put; then back to the ingest."""
+    rows: list[tuple[str, tuple[str, str], tuple[str, str]]] = []
+    prev = ("ingest", "put:frame")
+    for service, inp, out in CHAIN:
+        rows += [
+            (f"transport {prev[0]} → {service}", prev, (service, f"recv:{inp}")),
+            (f"{service}: decode + join", (service, f"recv:{inp}"), (service, "p0")),
+            (f"{service}: process()", (service, "p0"), (service, "p1")),
+            (f"{service}: encode + put", (service, "p1"), (service, f"put:{out}")),
+        ]
+        prev = (service, f"put:{out}")
+    rows.append((f"transport {prev[0]} → ingest", prev, ("ingest", "belief")))
+    return tuple(rows)
+
+
+HOPS = _hops()
 
 
 def hop_breakdown(trace_dir: str, vehicle: str = "ugv1") -> list[tuple[str, float, float, int]]:

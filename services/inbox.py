@@ -52,7 +52,7 @@ class Inbox:
         self.stop = stop
         self.tick_s = tick_s
         self.streams: list[tuple[str, str, Any, Handler | None]] = []  # stream, key, subscriber, handler
-        self._by_stream: dict[str, tuple[str, Any]] = {}
+        self._by_stream: dict[str, tuple[str, Any, Handler | None]] = {}  # stream -> key, subscriber, handler
         self.local: collections.deque[Item] = collections.deque()
         self.blocked_on: str | None = None  # key of the channel the loop blocks on (waker reads it)
         self.pokes_sent = 0  # by the waker (one thread writes it)
@@ -65,13 +65,14 @@ class Inbox:
         `handler`, are passed to `handler(sample)` on the loop's thread (custom subscriptions)."""
         sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(self.capacity))
         self.streams.append((stream, key, sub, handler))
-        self._by_stream[stream] = (key, sub)
+        self._by_stream[stream] = (key, sub, handler)
 
     def put(self, item: Item) -> None:
         """An item produced in this process (e.g. a reply fetched in `setup`); drained first."""
         self.local.append(item)
 
     def _is_poke(self, sample: zenoh.Sample, encoding: str) -> bool:
+        """One of the waker's pokes (counted): a poke beyond the count sent is handed on as input."""
         if encoding != POKE or self.pokes_seen >= self.pokes_sent or len(sample.payload):
             return False
         self.pokes_seen += 1
@@ -95,7 +96,7 @@ class Inbox:
                     continue
                 still.append(entry)
                 encoding = str(sample.encoding)
-                if encoding == POKE and self._is_poke(sample, encoding):
+                if self._is_poke(sample, encoding):
                     continue
                 n += 1
                 if handler is not None:
@@ -117,9 +118,9 @@ class Inbox:
             if not self.streams:
                 self.stop.wait(self.tick_s)
                 return None
-            first = self.streams[0]
-            stream, entry = first[0], (first[1], first[2])
-        key, sub = entry
+            stream = self.streams[0][0]
+            entry = self._by_stream[stream]
+        key, sub, handler = entry
         self._start_waker()
         self.blocked_on = key
         try:
@@ -129,9 +130,8 @@ class Inbox:
         finally:
             self.blocked_on = None
         encoding = str(sample.encoding)
-        if encoding == POKE and self._is_poke(sample, encoding):
+        if self._is_poke(sample, encoding):
             return None
-        handler = next(h for s, _k, _sub, h in self.streams if s == stream)
         if handler is not None:
             handler(sample)
             return None
