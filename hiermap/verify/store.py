@@ -56,7 +56,6 @@ class ScanStore:
         self._node_frames: dict[int, list[int]] = {}
         self._node: list[int] = []
         self._prof: list[np.ndarray | None] = []
-        self._heading: list[float] = []
 
     def __len__(self) -> int:
         return len(self.seqs)
@@ -84,7 +83,6 @@ class ScanStore:
         self._node_frames.setdefault(int(node_id), []).append(i)
         self._node.append(int(node_id))
         self._prof.append(None if profile is None else np.asarray(profile, np.float16))
-        self._heading.append(float(odom_heading_rad))
 
     def nearest_of_node(self, node_id: int | list[int], desc: np.ndarray, max_travel_m: float,
                         k: int) -> list[int]:
@@ -143,7 +141,7 @@ class ScanStore:
 
     def odom_heading_of(self, i: int) -> float:
         """Dead-reckoned heading (rad) of stored frame i."""
-        return self._heading[i]
+        return float(self._odom[i, 2])
 
     def profile_of(self, i: int) -> np.ndarray | None:
         """(n_bins,) float16 polar profile of stored frame i (`hiermap.verify.freespace`); None: not kept."""

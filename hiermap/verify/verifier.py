@@ -60,8 +60,8 @@ class Verifier:
         self._last_seq: int | None = None
         self._node_submap: dict[int, int] = {}
         self._cur_profile: np.ndarray | None = None
-        self._cur_odom = (0.0, 0.0)  # travelled_m, odometric heading of the frame being verified
-        self._cur_pose = np.zeros(3)  # dead-reckoned pose of the frame being verified
+        self._cur_travel_m = 0.0  # odometric travel of the frame being verified
+        self._cur_pose = np.zeros(3)  # its dead-reckoned pose (x_m, y_m, theta_rad)
         self._matched_index = -1
         self._prev: Anchor | None = None  # the last confident match, propagated (hiermap.verify.propagate)
         self._n_steps = 0
@@ -94,10 +94,9 @@ class Verifier:
         max_travel_m = label.travelled_m - cfg.exclusion_m
         claim = bool(belief.relocalized and belief.node_id >= 0)
         odom = np.asarray(label.odom_pose, np.float64)
-        self._cur_pose = odom
+        self._cur_pose, self._cur_travel_m = odom, float(label.travelled_m)
         self._reg_conf = 0.0
         if claim or cfg.global_frames > 0 or self._prev is not None:
-            self._cur_odom = (float(label.travelled_m), float(odom[2]))
             ver = self._verify(belief, claim, max_travel_m, desc, pts)
         matched = ver.node_id >= 0 and ver.matched_seq >= 0
         self._n_steps += 1
@@ -182,7 +181,7 @@ class Verifier:
             idx, owner = idx + gi, owner + go
         starts = None
         if (cfg.init_heading != "zero" or (cfg.heading_check and cfg.heading_prune_rad > 0)) and idx:
-            travel_m, heading = self._cur_odom
+            travel_m, heading = self._cur_travel_m, float(self._cur_pose[2])
             rel = np.array([heading - self.store.odom_heading_of(i) for i in idx])
             starts = initial_rotations(rel, cfg)
             if cfg.heading_check and cfg.heading_prune_rad > 0:
@@ -228,7 +227,7 @@ class Verifier:
         frame i to the current frame − the registration's rotation)|, d = heading_tol_rad +
         heading_drift_rad_per_m × the odometric travel between them."""
         cfg = self.cfg
-        travel_m, heading = self._cur_odom
+        travel_m, heading = self._cur_travel_m, float(self._cur_pose[2])
         e = abs((heading - self.store.odom_heading_of(i) - theta_rad + np.pi) % (2.0 * np.pi) - np.pi)
         d = cfg.heading_tol_rad + cfg.heading_drift_rad_per_m * max(0.0, travel_m - self.store.travelled_m[i])
         return float(np.exp(-(max(0.0, e - d) / cfg.heading_decay_rad) ** 2))
