@@ -603,16 +603,18 @@ def test_coarse_pass_on_thinned_targets_picks_the_match_of_the_full_pass(offset)
 
 # ---- nearest stored frame along the odometric chain, box factor, match propagation (issue #3, H-B) --
 def test_pose_algebra_round_trips() -> None:
-    from hiermap.verify.nearest import compose, pose_in, relative_poses
+    # the verify stage's pose algebra is hiermap.lcai.poses (scalar ⊕ and the broadcasting ⊖a ⊕ b)
+    from hiermap.lcai.poses import compose_one as compose
+    from hiermap.lcai.poses import relative
     rng = np.random.default_rng(11)
     for _ in range(20):
         a, p = rng.uniform(-5, 5, 3), rng.uniform(-5, 5, 3)
         a[2], p[2] = rng.uniform(-np.pi, np.pi, 2)
         b = compose(a, p)  # p in a's frame, expressed in the parent frame
         want = p - [0, 0, 2 * np.pi * round(p[2] / (2 * np.pi))]
-        np.testing.assert_allclose(relative_poses(a, b[None])[0], want, atol=1e-9)
-        np.testing.assert_allclose(pose_in(a, b), relative_poses(a, b[None])[0], atol=1e-9)
-        np.testing.assert_allclose(_rel(a, b), relative_poses(a, b[None])[0], atol=1e-9)
+        np.testing.assert_allclose(relative(a, b[None])[0], want, atol=1e-9)
+        np.testing.assert_allclose(relative(a, b), relative(a, b[None])[0], atol=1e-9)
+        np.testing.assert_allclose(_rel(a, b), relative(a, b[None])[0], atol=1e-9)
 
 
 def _pass_poses(n: int, step_m: float = 0.5) -> np.ndarray:
@@ -623,7 +625,8 @@ def _pass_poses(n: int, step_m: float = 0.5) -> np.ndarray:
 
 
 def test_nearest_in_chain_names_the_frame_the_registration_lands_on() -> None:
-    from hiermap.verify.nearest import nearest_in_chain, relative_poses
+    from hiermap.lcai.poses import relative as relative_poses
+    from hiermap.verify.nearest import nearest_in_chain
     odom = _pass_poses(30)
     idx = np.arange(30)
     rng = np.random.default_rng(4)

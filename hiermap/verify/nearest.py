@@ -17,32 +17,14 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def wrap(a: np.ndarray | float) -> np.ndarray:
-    """Angles wrapped to [−π, π), radians (same shape)."""
-    return (np.asarray(a, np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+from hiermap.lcai.poses import relative, wrap_angle  # the project's SE(2) algebra (⊕, ⊖, thesis eq 4.8-4.9)
 
 
-def relative_poses(odom_j: np.ndarray, odom_w: np.ndarray) -> np.ndarray:
-    """(w, 3) poses of frames with dead-reckoned poses odom_w (w, 3) in the sensor frame of the frame
-    with pose odom_j (3,): (x_m, y_m, theta_rad) each."""
-    c, s = np.cos(odom_j[2]), np.sin(odom_j[2])
-    d = odom_w[:, :2] - odom_j[:2]
-    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1],
-                            wrap(odom_w[:, 2] - odom_j[2])])
-
-
-def pose_in(rel_i: np.ndarray, T_j: np.ndarray) -> np.ndarray:
-    """(3,) pose T_j (3,) given in frame j, expressed in frame i whose pose in frame j is rel_i (3,)."""
-    c, s = np.cos(rel_i[2]), np.sin(rel_i[2])
-    dx, dy = T_j[0] - rel_i[0], T_j[1] - rel_i[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, float(wrap(T_j[2] - rel_i[2]))])
-
-
-def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(3,) pose a ∘ b: b (3,) given in the frame whose pose is a (3,), expressed in a's parent frame."""
-    c, s = np.cos(a[2]), np.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], float(wrap(a[2] + b[2]))])
+def _box_ratio(rel: np.ndarray, T_j: np.ndarray, radius_m: float, heading_rad: float) -> np.ndarray:
+    """(w,) max(distance / radius_m, |heading difference| / heading_rad) between the pose T_j (3,) and
+    the frames at poses rel (w, 3), both in one frame: ≤ 1 when T_j is inside a frame's box."""
+    d = np.hypot(T_j[0] - rel[:, 0], T_j[1] - rel[:, 1])
+    return np.maximum(d / radius_m, np.abs(wrap_angle(T_j[2] - rel[:, 2])) / heading_rad)
 
 
 def chain_ranked(idx_w: np.ndarray, odom_w: np.ndarray, odom_j: np.ndarray, T_j: np.ndarray,
@@ -52,9 +34,7 @@ def chain_ranked(idx_w: np.ndarray, odom_w: np.ndarray, odom_j: np.ndarray, T_j:
     first (stable)."""
     if len(idx_w) == 0 or k <= 0:
         return []
-    rel = relative_poses(np.asarray(odom_j, np.float64), np.asarray(odom_w, np.float64))
-    d = np.hypot(T_j[0] - rel[:, 0], T_j[1] - rel[:, 1])
-    ratio = np.maximum(d / radius_m, np.abs(wrap(T_j[2] - rel[:, 2])) / heading_rad)
+    ratio = _box_ratio(relative(odom_j, odom_w), T_j, radius_m, heading_rad)
     return [int(idx_w[b]) for b in np.argsort(ratio, kind="stable")[:k]]
 
 
@@ -66,13 +46,12 @@ def nearest_in_chain(idx_w: np.ndarray, odom_w: np.ndarray, j: int, odom_j: np.n
     radius_m, |heading difference| / heading_rad), ≤ 1 inside the box. Ties keep the lowest ratio's
     first index; j itself wins when it is as near as any (and is the answer when idx_w is empty)."""
     T_j = np.asarray(T_j, np.float64)
-    own = max(float(np.hypot(T_j[0], T_j[1])) / radius_m, abs(float(wrap(T_j[2]))) / heading_rad)
+    own = float(_box_ratio(np.zeros((1, 3)), T_j, radius_m, heading_rad)[0])
     if len(idx_w) == 0:
         return int(j), T_j.copy(), own
-    rel = relative_poses(np.asarray(odom_j, np.float64), np.asarray(odom_w, np.float64))
-    d = np.hypot(T_j[0] - rel[:, 0], T_j[1] - rel[:, 1])
-    ratio = np.maximum(d / radius_m, np.abs(wrap(T_j[2] - rel[:, 2])) / heading_rad)
+    rel = relative(odom_j, odom_w)
+    ratio = _box_ratio(rel, T_j, radius_m, heading_rad)
     b = int(np.argmin(ratio))
     if not ratio[b] < own:
         return int(j), T_j.copy(), own
-    return int(idx_w[b]), pose_in(rel[b], T_j), float(ratio[b])
+    return int(idx_w[b]), relative(rel[b], T_j), float(ratio[b])

@@ -15,8 +15,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from hiermap.lcai.poses import compose_one, relative, wrap_angle
 from hiermap.verify.config import VerifyConfig
-from hiermap.verify.nearest import chain_ranked, compose, pose_in, relative_poses, wrap
+from hiermap.verify.nearest import chain_ranked
 from hiermap.verify.register import initial_rotations
 from hiermap.verify.store import ScanStore
 
@@ -38,7 +39,7 @@ def propagated_candidates(store: ScanStore, anchor: Anchor, odom_now: np.ndarray
     the pose `anchor` predicts for the frame with dead-reckoned pose odom_now (3,); their (node,
     prior) with prior = max(post.get(node, 0), propagate_prior); and the predicted pose (3,) of the
     current sensor in each one's frame (the ICP start)."""
-    T_pred = compose(anchor.T, relative_poses(anchor.odom, np.asarray(odom_now, np.float64)[None])[0])
+    T_pred = compose_one(anchor.T, relative(anchor.odom, odom_now))
     w, odom_w = store.odom_window(anchor.index, cfg.propagate_chain_m, max_travel_m)
     odom_anchor = store.odom_of(anchor.index)
     seen = set(taken)
@@ -52,7 +53,7 @@ def propagated_candidates(store: ScanStore, anchor: Anchor, odom_now: np.ndarray
         node = store.node_of(i)
         idx.append(i)
         owner.append((node, max(post.get(node, 0.0), cfg.propagate_prior)))
-        init.append(pose_in(relative_poses(odom_anchor, store.odom_of(i)[None])[0], T_pred))
+        init.append(relative(relative(odom_anchor, store.odom_of(i)), T_pred))
         if len(idx) >= cfg.propagate_frames:
             break
     return idx, owner, init
@@ -66,6 +67,6 @@ def predicted_starts(starts: np.ndarray | None, init: dict[int, np.ndarray], n_t
     out = initial_rotations(np.zeros(n_targets), cfg) if starts is None else np.array(starts, np.float64)
     xy = np.zeros((n_targets, 2))
     for k, p in init.items():
-        out[k] = wrap(p[2] + np.asarray(cfg.init_rotations_rad, np.float64))
+        out[k] = wrap_angle(p[2] + np.asarray(cfg.init_rotations_rad, np.float64))
         xy[k] = p[:2]
     return out, xy
