@@ -17,6 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from hiermap.lcai.poses import wrap_angle
 from hiermap.verify.batch_icp import NearestTarget, icp_batch, pad_targets
 from hiermap.verify.config import VerifyConfig
 
@@ -144,7 +145,7 @@ def initial_rotations(rel_heading_rad: np.ndarray, cfg: VerifyConfig) -> np.ndar
     offs = np.asarray(cfg.init_rotations_rad, np.float64)[None, :]
     if cfg.init_heading == "zero":
         return np.broadcast_to(offs, (len(rel), offs.shape[1])).copy()
-    out = (rel + offs + np.pi) % (2.0 * np.pi) - np.pi
+    out = wrap_angle(rel + offs)
     if cfg.init_heading == "odom_zero":
         out = np.concatenate([out, np.zeros((len(rel), 1))], axis=1)
     return out

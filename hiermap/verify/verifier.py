@@ -41,6 +41,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from hiermap.lcai.poses import wrap_angle
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
@@ -185,7 +186,7 @@ class Verifier:
             rel = np.array([heading - self.store.odom_heading_of(i) for i in idx])
             starts = initial_rotations(rel, cfg)
             if cfg.heading_check and cfg.heading_prune_rad > 0:
-                e = np.abs((rel[:, None] - starts + np.pi) % (2.0 * np.pi) - np.pi)
+                e = np.abs(wrap_angle(rel[:, None] - starts))
                 gone = np.maximum(0.0, travel_m - np.array([self.store.travelled_m[i] for i in idx]))
                 d = cfg.heading_tol_rad + cfg.heading_drift_rad_per_m * gone
                 starts = np.where(e - d[:, None] > cfg.heading_prune_rad, np.nan, starts)
@@ -228,7 +229,7 @@ class Verifier:
         heading_drift_rad_per_m × the odometric travel between them."""
         cfg = self.cfg
         travel_m, heading = self._cur_travel_m, float(self._cur_pose[2])
-        e = abs((heading - self.store.odom_heading_of(i) - theta_rad + np.pi) % (2.0 * np.pi) - np.pi)
+        e = abs(float(wrap_angle(heading - self.store.odom_heading_of(i) - theta_rad)))
         d = cfg.heading_tol_rad + cfg.heading_drift_rad_per_m * max(0.0, travel_m - self.store.travelled_m[i])
         return float(np.exp(-(max(0.0, e - d) / cfg.heading_decay_rad) ** 2))
 
