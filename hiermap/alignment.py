@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from hiermap.se2 import wrap_angle
 from hiermap.types import Frame
 
 QUARTER_TURNS = np.array([0.0, 0.5, 1.0, 1.5]) * np.pi
@@ -43,11 +44,6 @@ class AlignmentConfig(BaseModel):
                          description="which of the four 90°-ambiguous turns: smaller (|turn| <= 90°, "
                          "mod 180° only), moment (centroid nearest +x), nearest (|turn| <= 45°), "
                          "profile (best correlation with the running mean aligned profile)")
-
-
-def wrap_rad(a: np.ndarray | float) -> np.ndarray:
-    """Angles wrapped to [-π, π)."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def hough_heading(points: np.ndarray, alpha_deg: float = 5.0, rho_m: float = 0.4) -> float:
@@ -68,14 +64,14 @@ def hough_heading(points: np.ndarray, alpha_deg: float = 5.0, rho_m: float = 0.4
 
 def candidate_turns(heading_rad: float) -> np.ndarray:
     """(4,) turns (rad, in [-π, π)) that bring a line of direction `heading_rad` onto the x axis."""
-    return wrap_rad(-heading_rad + QUARTER_TURNS)
+    return wrap_angle(-heading_rad + QUARTER_TURNS)
 
 
 def moment_turn(points: np.ndarray, turns_rad: np.ndarray) -> float:
     """The turn of `turns_rad` (k,) that puts the centroid of the (n, 2) points nearest to +x."""
     c = points.mean(axis=0)
     bearing = float(np.arctan2(c[1], c[0]))
-    return float(turns_rad[int(np.argmin(np.abs(wrap_rad(bearing + turns_rad))))])
+    return float(turns_rad[int(np.argmin(np.abs(wrap_angle(bearing + turns_rad))))])
 
 
 def rotate(points: np.ndarray, turn_rad: float) -> np.ndarray:

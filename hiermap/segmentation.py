@@ -21,6 +21,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from hiermap.errors import InputError
+from hiermap.se2 import compose_one, relative, transform_points, wrap_angle
 from hiermap.types import Frame, Label
 from hiermap.wavelet import appearance_change, clean_ranges, wavelet_signature
 
@@ -72,14 +73,6 @@ def check_frame(frame: Frame, last_seq: int | None, n_beams: int | None) -> None
         raise FrameRejected(seq, f"odom_delta={frame.odom_delta!r} must be 3 finite numbers (dx, dy, dtheta)")
 
 
-def compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    """pose ⊕ delta for (3,) poses (x_m, y_m, theta_rad); delta is in pose's body frame."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    th = pose[2] + delta[2]
-    return np.array([pose[0] + c * delta[0] - s * delta[1], pose[1] + s * delta[0] + c * delta[1],
-                     np.arctan2(np.sin(th), np.cos(th))])
-
-
 class Segmenter:
     """Labels each frame with its submap and node (one object, one `step`)."""
 
@@ -115,8 +108,8 @@ class Segmenter:
         first = self._last_seq is None
         self._last_seq, self._n_beams = int(frame.seq), z.shape[0]
         self.n_cleaned_beams += n_bad
-        dth = float(np.arctan2(np.sin(delta[2]), np.cos(delta[2])))
-        self._pose = compose(self._pose, delta)
+        dth = float(wrap_angle(delta[2]))
+        self._pose = compose_one(self._pose, delta)
         self._heading_rad += dth
         self._travel_m += step_m
         d_app = 0.0 if self._sig is None else appearance_change(self._sig, sig, z.shape[0])
@@ -160,20 +153,6 @@ def scan_points_body(frame: Frame) -> np.ndarray:
     return np.column_stack([z[ok] * np.cos(ang[ok]), z[ok] * np.sin(ang[ok])])
 
 
-def transform_points(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Apply pose T = (x, y, theta) to (n, 2) points: returns T ⊕ pts."""
-    c, s = np.cos(T[2]), np.sin(T[2])
-    return pts @ np.array([[c, s], [-s, c]]) + T[:2]
-
-
-def relative_pose(T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
-    """T_a^-1 ⊕ T_b: pose b expressed in frame a, (3,)."""
-    c, s = np.cos(T_a[2]), np.sin(T_a[2])
-    dx, dy = T_b[0] - T_a[0], T_b[1] - T_a[1]
-    th = T_b[2] - T_a[2]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(th), np.cos(th))])
-
-
 class SubmapClouds:
     """Metric layer: per-submap point clouds in the submap's local frame (origin = pose at its start).
 
@@ -192,7 +171,7 @@ class SubmapClouds:
         if sid not in self._origins:
             self._origins[sid] = label.odom_pose.copy()
             self._chunks[sid] = []
-        T = relative_pose(self._origins[sid], label.odom_pose)
+        T = relative(self._origins[sid], label.odom_pose)
         self._chunks[sid].append(transform_points(T, scan_points_body(frame)))
         if sum(c.shape[0] for c in self._chunks[sid]) > self.max_points:
             merged = np.concatenate(self._chunks[sid])

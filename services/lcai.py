@@ -136,7 +136,7 @@ class LcaiStage(StageLogic):
     # ---- the chain (hot path: cheap, in seq order) -----------------------------------------------
     def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
         from hiermap.lcai.configuration import synthetic_covariance
-        from hiermap.lcai.poses import compose_one, relative
+        from hiermap.se2 import compose_one, relative
 
         frame, label = parts["frame"], parts["label"]  # wire messages: to core only in make_job
         if self.pose is None:

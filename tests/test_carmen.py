@@ -11,7 +11,7 @@ import pytest
 
 from hiermap.errors import ConfigError, InputError
 from hiermap.importers import CarmenFormatError, OdomNoise, read_carmen
-from hiermap.importers.se2 import dead_reckon
+from hiermap.se2 import dead_reckon
 
 RADISH = Path("/work/shared/datasets/radish_corrected_carmen")
 LOGS = sorted(RADISH.glob("*-corrected.log.gz"))

@@ -14,8 +14,8 @@ from hiermap.lcai.configuration import build_configuration, dead_reckon, ground_
 from hiermap.lcai.gvf import _grid_laplacian, gvf, gvf_explicit, gvf_sparse
 from hiermap.lcai.image import bilinear, edge_map, pixel_to_world, world_to_pixel
 from hiermap.lcai.multigrid import GridMultigrid, grid_operator, interpolation_1d
-from hiermap.lcai.poses import chain, compose, inverse, relative, transform_points, unchain, wrap_angle
 from hiermap.lcai.synthetic import label_by_distance
+from hiermap.se2 import chain, compose, inverse, relative, transform_points, unchain, wrap_angle
 from hiermap.types import Frame, GeoImage
 
 

@@ -14,9 +14,9 @@ from hiermap.lcai.ga import GeneticAlgorithm
 from hiermap.lcai.gvf import gvf
 from hiermap.lcai.image import match_cost_image
 from hiermap.lcai.optimize import _padded, build_model, optimize
-from hiermap.lcai.poses import compose, relative
 from hiermap.lcai.snake import Snake
 from hiermap.lcai.synthetic import SyntheticWorldConfig, label_by_distance, make_world
+from hiermap.se2 import compose, relative
 from hiermap.types import GeoImage
 
 FAST = {"population": 60, "generations": 60, "converge_generations": 20}

@@ -18,8 +18,8 @@ from hiermap.lcai.configuration import build_configuration, ground_truth_origins
 from hiermap.lcai.image import bilinear, distance_px, edge_map, world_to_pixel
 from hiermap.lcai.legend import facade_edges, resolve_edge_method, structure_gray
 from hiermap.lcai.optimize import build_model
-from hiermap.lcai.poses import transform_points
 from hiermap.lcai.road import path_samples, road_cost_and_force, road_distance, road_gray
+from hiermap.se2 import transform_points
 from hiermap.types import GeoImage
 
 MONACO = Path(__file__).resolve().parents[1] / "recordings" / "monaco.mcap"

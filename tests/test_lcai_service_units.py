@@ -211,9 +211,9 @@ def test_loops_wait_for_their_frame_and_for_an_image_and_images_are_deduplicated
 
 
 def test_the_per_frame_compose_is_the_vectorized_one_bit_for_bit() -> None:
-    """hiermap.lcai.poses.compose_one (scalar, the lcai chain's per-frame step) == compose (vectorized):
+    """hiermap.se2.compose_one (scalar, the lcai chain's per-frame step) == compose (vectorized):
     along the Intel odometry chain and on random poses/increments across the ±pi wrap."""
-    from hiermap.lcai.poses import compose, compose_one
+    from hiermap.se2 import compose, compose_one
     from schemas.recording import read_frames
 
     frames = list(read_frames("recordings/intel.mcap"))

@@ -603,9 +603,9 @@ def test_coarse_pass_on_thinned_targets_picks_the_match_of_the_full_pass(offset)
 
 # ---- nearest stored frame along the odometric chain, box factor, match propagation (issue #3, H-B) --
 def test_pose_algebra_round_trips() -> None:
-    # the verify stage's pose algebra is hiermap.lcai.poses (scalar ⊕ and the broadcasting ⊖a ⊕ b)
-    from hiermap.lcai.poses import compose_one as compose
-    from hiermap.lcai.poses import relative
+    # the verify stage's pose algebra is hiermap.se2 (scalar ⊕ and the broadcasting ⊖a ⊕ b)
+    from hiermap.se2 import compose_one as compose
+    from hiermap.se2 import relative
     rng = np.random.default_rng(11)
     for _ in range(20):
         a, p = rng.uniform(-5, 5, 3), rng.uniform(-5, 5, 3)
@@ -625,7 +625,7 @@ def _pass_poses(n: int, step_m: float = 0.5) -> np.ndarray:
 
 
 def test_nearest_in_chain_names_the_frame_the_registration_lands_on() -> None:
-    from hiermap.lcai.poses import relative as relative_poses
+    from hiermap.se2 import relative as relative_poses
     from hiermap.verify.nearest import nearest_in_chain
     odom = _pass_poses(30)
     idx = np.arange(30)

@@ -19,12 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from hiermap.errors import InputError
+from hiermap.se2 import wrap_angle
 from hiermap.types import Frame
-
-
-def wrap_rad(a: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to [-pi, pi)."""
-    return (np.asarray(a, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def travelled_m(xy_m: np.ndarray) -> np.ndarray:
@@ -116,7 +112,7 @@ def build_ground_truth(
     k = n_candidates(s, exclusion_m)
     n = len(poses)
     dist = np.hypot(poses[:, None, 0] - poses[None, :, 0], poses[:, None, 1] - poses[None, :, 1])
-    dhead = np.abs(wrap_rad(poses[:, None, 2] - poses[None, :, 2]))
+    dhead = np.abs(wrap_angle(poses[:, None, 2] - poses[None, :, 2]))
     cand = np.arange(n)[None, :] < k[:, None]
     near = cand & (dist <= radius_m) & (dhead <= heading_tol_rad)
     return GroundTruth(poses, s, k, near, float(radius_m), float(heading_tol_rad), float(exclusion_m))

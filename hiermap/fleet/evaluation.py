@@ -26,10 +26,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from hiermap.errors import InputError
-from hiermap.eval.groundtruth import gt_poses, wrap_rad
+from hiermap.eval.groundtruth import gt_poses
 from hiermap.eval.scoring import PRCurve, pr_curve
 from hiermap.fleet.config import CrossLocConfig
 from hiermap.fleet.localizer import CrossVehicleLocalizer
+from hiermap.se2 import wrap_angle
 from hiermap.types import Belief, Frame, LoopEvent, StepOutput
 
 TIMINGS = ("final", "live")
@@ -44,7 +45,7 @@ def cross_near(query_poses: np.ndarray, map_poses: np.ndarray, radius_m: float, 
     if not radius_m > 0:
         raise InputError(f"radius_m must be > 0, got {radius_m}")
     d = np.hypot(q[:, None, 0] - mp[None, :, 0], q[:, None, 1] - mp[None, :, 1])
-    near = (d <= radius_m) & (np.abs(wrap_rad(q[:, None, 2] - mp[None, :, 2])) <= heading_tol_rad)
+    near = (d <= radius_m) & (np.abs(wrap_angle(q[:, None, 2] - mp[None, :, 2])) <= heading_tol_rad)
     if n_available is not None:
         near &= np.arange(len(mp))[None, :] < np.asarray(n_available)[:, None]
     return near

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from hiermap.importers.carmen_messages import LaserRecord, OdomRecord
-from hiermap.importers.se2 import relative_pose
+from hiermap.se2 import relative
 
 RESET_TOLERANCE = 1e-4
 """|ODOM − scan pose| (m and rad) under which an ODOM right after a scan counts as a reset."""
@@ -47,7 +47,7 @@ def pose_increments(scans: Scans) -> np.ndarray:
     """
     deltas = np.zeros((len(scans), 3), np.float64)
     for i in range(1, len(scans)):
-        deltas[i] = relative_pose(scans[i - 1][0].robot_pose, scans[i][0].robot_pose)
+        deltas[i] = relative(scans[i - 1][0].robot_pose, scans[i][0].robot_pose)
     return deltas
 
 
@@ -64,7 +64,7 @@ def raw_increments(scans: Scans, corrected: bool) -> tuple[np.ndarray, int]:
     for i in range(1, len(scans)):
         chain = scans[i][1]
         if len(chain) >= 2:
-            deltas[i] = relative_pose(chain[0].pose, chain[-1].pose)
+            deltas[i] = relative(chain[0].pose, chain[-1].pose)
         else:
             missing += 1
     return deltas, missing

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from hiermap.lcai.config import ConfigurationConfig, LcaiError
-from hiermap.lcai.poses import compose, relative, transform_points
+from hiermap.se2 import compose, relative, transform_points
 from hiermap.types import Frame, Label, SubmapConfiguration
 
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hiermap.lcai.image import bilinear, nearest, world_to_pixel
-from hiermap.lcai.poses import relative, transform_points, unchain, wrap_angle
+from hiermap.se2 import relative, transform_points, unchain, wrap_angle
 from hiermap.types import GeoImage
 
 

@@ -26,7 +26,7 @@ from hiermap.lcai.config import ConfigurationConfig, LcaiConfig, LcaiError
 from hiermap.lcai.configuration import build_configuration, ground_truth_origins, submap_paths, with_loops
 from hiermap.lcai.optimize import LcaiResult, optimize
 from hiermap.lcai.peers import PeerConfig, kummerle, mapping_only
-from hiermap.lcai.poses import wrap_angle
+from hiermap.se2 import wrap_angle
 from hiermap.types import Frame, GeoImage, Label, SubmapConfiguration
 
 log = logging.getLogger(__name__)

@@ -31,7 +31,7 @@ import numpy as np
 from hiermap.lcai.config import LcaiConfig
 from hiermap.lcai.energy import EnergyModel
 from hiermap.lcai.image import nearest, world_to_pixel
-from hiermap.lcai.poses import chain, compose, transform_points
+from hiermap.se2 import chain, compose, transform_points
 
 log = logging.getLogger(__name__)
 

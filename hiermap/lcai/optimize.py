@@ -26,11 +26,11 @@ from hiermap.lcai.image import (
     validate_image,
 )
 from hiermap.lcai.legend import resolve_edge_method
-from hiermap.lcai.poses import relative, transform_points
 from hiermap.lcai.register import loop_relation
 from hiermap.lcai.road import attach_road_term
 from hiermap.lcai.snake import Snake
 from hiermap.lcai.validate import coverage, loop_indices, validate_problem
+from hiermap.se2 import relative, transform_points
 from hiermap.types import GeoImage, SubmapConfiguration
 
 log = logging.getLogger(__name__)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from hiermap.lcai.image import to_gray, world_to_pixel
-from hiermap.lcai.poses import transform_points
+from hiermap.se2 import transform_points
 
 
 def plot_configurations(

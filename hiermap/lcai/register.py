@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from hiermap.lcai.image import bilinear, distance_px, edge_map, match_cost_image, world_to_pixel
-from hiermap.lcai.poses import relative, transform_points
 from hiermap.lcai.render import render_points
+from hiermap.se2 import relative, transform_points
 from hiermap.types import GeoImage
 
 

@@ -91,7 +91,7 @@ def render_reference(frames, m_per_px: float = 0.1, max_range_m: float = 20.0, m
     gt_pose), occupied cells dark. The stand-in UAV image for real logs whose map PNG has no
     georeference (the Radish `*-corrected.png`)."""
     from hiermap.lcai.configuration import scan_points
-    from hiermap.lcai.poses import transform_points
+    from hiermap.se2 import transform_points
 
     pts = [
         transform_points(np.asarray(f.gt_pose, float), scan_points(f, 0.1, max_range_m))

@@ -32,7 +32,7 @@ from scipy.sparse.linalg import spsolve
 from hiermap.lcai.config import LcaiConfig
 from hiermap.lcai.energy import EnergyModel
 from hiermap.lcai.image import bilinear, pixel_dir_to_world, world_to_pixel
-from hiermap.lcai.poses import relative, transform_points, wrap_angle
+from hiermap.se2 import relative, transform_points, wrap_angle
 
 log = logging.getLogger(__name__)
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
-from hiermap.lcai.poses import compose, relative, wrap_angle
+from hiermap.se2 import compose, relative, wrap_angle
 from hiermap.types import Frame, GeoImage, Label
 
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from hiermap.lcai.config import LcaiError
 from hiermap.lcai.image import world_to_pixel
-from hiermap.lcai.poses import transform_points
+from hiermap.se2 import transform_points
 from hiermap.types import GeoImage, SubmapConfiguration
 
 
