@@ -122,6 +122,21 @@ def test_ablate_smoke(short: Path, tmp_path: Path) -> None:
     assert "| default |" in res.stdout
 
 
+def test_every_default_ablation_variant_is_a_valid_override_that_changes_the_config() -> None:
+    from hiermap.eval.ablation import DEFAULT_VARIANTS, override
+    from hiermap.pipeline import PipelineConfig
+
+    base = PipelineConfig()
+    for name, updates in DEFAULT_VARIANTS.items():
+        cfg = override(base, updates)  # raises ConfigError naming the key if a config field was renamed
+        for key, value in updates.items():
+            section, field = key.split(".")
+            assert getattr(getattr(cfg, section), field) == value, (name, key)
+        if updates and cfg == base:  # allowed only as one side of a pair (alignment=on / =off)
+            others = [n for n, u in DEFAULT_VARIANTS.items() if n != name and set(u) == set(updates)]
+            assert others, f"ablation variant {name!r} is the default config and has no counterpart"
+
+
 def test_eval_table_from_result_files(tmp_path: Path) -> None:
     from services.cli.evaluation import results_markdown
 

@@ -13,7 +13,9 @@ default study (`DEFAULT_VARIANTS`):
 * geometric verification (`hiermap.verify`, not in the thesis) off (the filter alone, thesis-pure),
   on the MAP node only, on the MAP node and its chain neighbours and re-ranking the filter's top-k
   nodes (each with the default global appearance search), and the claim only (`verify=claim`: no
-  global search).
+  global search);
+* each component of the default verify stage switched off alone (`verify-no-*`: nearest-frame
+  naming, box factor, match propagation, free-space, spread and heading factors).
 """
 
 from __future__ import annotations
@@ -42,6 +44,13 @@ DEFAULT_VARIANTS: dict[str, dict[str, Any]] = {
     "verify=neighbours": {"verify.candidates": "neighbours"},
     "verify=topk": {"verify.candidates": "topk", "verify.frames_per_node": 3},
     "verify=claim": {"verify.global_frames": 0},  # only the filter's claim, no global appearance search
+    # one component of the default verify stage off at a time (docs/method-impl.md §5)
+    "verify-no-nearest": {"verify.nearest_chain_m": 0.0, "verify.nearest_box_decay": 0.0},
+    "verify-no-box": {"verify.nearest_box_decay": 0.0},
+    "verify-no-propagation": {"verify.propagate_frames": 0},
+    "verify-no-freespace": {"verify.freespace_power": 0.0},
+    "verify-no-spread": {"verify.spread_power": 0.0},
+    "verify-no-heading": {"verify.heading_check": False},
 }
 
 
