@@ -137,3 +137,40 @@ class VerifyConfig(BaseModel):
                                      "registration that puts the current sensor farther than "
                                      "nearest_radius_m or nearest_heading_rad from every stored frame of "
                                      "that stretch says it is not at a stored place; 0: off")
+    drift_tracking: bool = Field(True, description="heading-drift tracking between passes "
+                                 "(hiermap.verify.drift; our addition): fit the odometric heading drift "
+                                 "along the travel from the confident matches so far and check a "
+                                 "registration's rotation against the drift-corrected odometric heading "
+                                 "change where that is tighter than heading_tol_rad + "
+                                 "heading_drift_rad_per_m × travel; False: the raw check only (as before)")
+    drift_knot_m: float = Field(10.0, gt=0, description="travel between the knots of the drift model")
+    drift_rate_prior_rad_per_m: float = Field(0.05, gt=0, description="prior std of the drift rate (Intel's "
+                                              "odometry drifts by ~0.057 rad/m, the other logs by < 0.01)")
+    drift_walk_rad_per_sqrt_m: float = Field(0.04, gt=0, description="random walk of the drift itself "
+                                             "(std per sqrt(m) of travel)")
+    drift_rate_walk: float = Field(0.0001, gt=0, description="random walk of the drift rate (rad/m per "
+                                   "sqrt(m) of travel)")
+    drift_meas_std_rad: float = Field(0.1, gt=0, description="std of one match's drift measurement "
+                                      "(registration heading error)")
+    drift_min_conf: float = Field(2.0, ge=0, description="verified confidence a match needs to be offered to "
+                                  "the drift model")
+    drift_gate_rad: float = Field(0.8, gt=0, description="a measurement farther than min(this, 3 predicted "
+                                  "stds) from the prediction is refused (an alias seen at 90° or 180°)")
+    drift_max_std_rad: float = Field(1.0, gt=0, description="a measurement is refused while the prediction's "
+                                     "std is above this (its 2π branch and the gate are not reliable)")
+    drift_tol_rad: float = Field(0.3, ge=0, description="drift-corrected heading disagreement accepted at "
+                                 "zero prediction std")
+    drift_sigmas: float = Field(2.0, ge=0, description="the accepted drift-corrected disagreement grows by "
+                                "this × the prediction's std")
+    drift_position_check: bool = Field(True, description="with drift_tracking: score × agreement of the "
+                                       "registration's translation with the drift-corrected dead reckoning "
+                                       "between the two frames (hiermap.verify.passes): an alias 20 m away "
+                                       "registers with a small offset, the corrected odometry says 20 m")
+    drift_pos_tol_m: float = Field(2.0, ge=0, description="position disagreement accepted at zero travel "
+                                   "between the two frames")
+    drift_pos_per_m: float = Field(0.02, ge=0, description="accepted position disagreement grows by this "
+                                   "per metre of travel between the two frames (odometric scale error)")
+    drift_pos_lever: float = Field(0.5, ge=0, description="... and by this × the predicted drift std (rad) × "
+                                   "that travel (heading uncertainty times lever arm)")
+    drift_pos_decay_m: float = Field(1.0, gt=0, description="beyond the accepted disagreement, the factor is "
+                                     "exp(−(excess / this)²)")

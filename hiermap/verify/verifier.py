@@ -45,8 +45,10 @@ from hiermap.lcai.poses import wrap_angle
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
+from hiermap.verify.drift import HeadingDrift
 from hiermap.verify.freespace import erode, freespace_scored, polar_profile
 from hiermap.verify.nearest import nearest_in_chain
+from hiermap.verify.passes import CorrectedOdometry
 from hiermap.verify.propagate import Anchor, predicted_starts, propagated_candidates
 from hiermap.verify.register import Registration, initial_rotations, register_top
 from hiermap.verify.store import ScanStore, descriptor, points
@@ -67,6 +69,15 @@ class Verifier:
         self._prev: Anchor | None = None  # the last confident match, propagated (hiermap.verify.propagate)
         self._n_steps = 0
         self._reg_conf = 0.0  # verified confidence of this frame's match before the box factor
+        self._plain_conf = 0.0  # the same without the drift model's factors (then × the box factor)
+        self.drift: HeadingDrift | None = None  # heading-drift model (hiermap.verify.drift)
+        self._codom: CorrectedOdometry | None = None  # drift-corrected dead reckoning (hiermap.verify.passes)
+        if cfg.drift_tracking:
+            self._codom = CorrectedOdometry()
+            self.drift = HeadingDrift(cfg.drift_knot_m, cfg.drift_rate_prior_rad_per_m,
+                                      cfg.drift_walk_rad_per_sqrt_m, cfg.drift_rate_walk,
+                                      cfg.drift_meas_std_rad, max_std_rad=cfg.drift_max_std_rad,
+                                      gate_max_rad=cfg.drift_gate_rad)
 
     def _check(self, frame: Frame, label: Label, belief: Belief) -> None:
         seq = int(frame.seq)
@@ -96,7 +107,7 @@ class Verifier:
         claim = bool(belief.relocalized and belief.node_id >= 0)
         odom = np.asarray(label.odom_pose, np.float64)
         self._cur_pose, self._cur_travel_m = odom, float(label.travelled_m)
-        self._reg_conf = 0.0
+        self._reg_conf = self._plain_conf = 0.0
         if claim or cfg.global_frames > 0 or self._prev is not None:
             ver = self._verify(belief, claim, max_travel_m, desc, pts)
         matched = ver.node_id >= 0 and ver.matched_seq >= 0
@@ -106,6 +117,13 @@ class Verifier:
                                 self._n_steps)
         elif self._prev is not None and self._n_steps - self._prev.step >= cfg.propagate_gap:
             self._prev = None
+        if self.drift is not None and matched and self._plain_conf >= cfg.drift_min_conf:
+            j = self._matched_index
+            m = float(wrap_angle(odom[2] - self.store.odom_heading_of(j) - ver.T_matched_scan[2]))
+            if self.drift.add(self._cur_travel_m, self.store.travelled_m[j], m) and self._codom is not None:
+                self._codom.refresh(self.drift)
+        if self._codom is not None:
+            self._codom.append(odom, float(label.travelled_m), self.drift)
         self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts, prof, float(odom[2]),
                        (float(odom[0]), float(odom[1])))
         self._node_submap.setdefault(int(label.node_id), int(label.submap_id))
@@ -214,7 +232,9 @@ class Verifier:
                 i = i2
                 node = self.store.node_of(i)
             if cfg.nearest_box_decay > 0:
-                conf *= float(np.exp(-(max(0.0, ratio - 1.0) / cfg.nearest_box_decay) ** 2))
+                box = float(np.exp(-(max(0.0, ratio - 1.0) / cfg.nearest_box_decay) ** 2))
+                conf *= box
+                self._plain_conf *= box
         self._matched_index = i
         submap = (int(belief.submap_id) if claim and node == belief.node_id
                   else self._node_submap.get(node, NO_NODE))
@@ -223,15 +243,40 @@ class Verifier:
                             inlier_ratio=reg.inlier_ratio, rms_m=reg.rms_m,
                             score=reg.score, confidence=float(conf))
 
-    def _heading_factor(self, i: int, theta_rad: float) -> float:
+    def _heading_factor(self, i: int, theta_rad: float) -> tuple[float, float]:
         """exp(−(max(0, e − d) / heading_decay_rad)²): e = |wrap(odometric heading change from stored
         frame i to the current frame − the registration's rotation)|, d = heading_tol_rad +
-        heading_drift_rad_per_m × the odometric travel between them."""
+        heading_drift_rad_per_m × the odometric travel between them; with drift tracking, where the
+        drift model's d' = drift_tol_rad + drift_sigmas × its predicted std is smaller than d, e is
+        taken against the drift-corrected heading change (minus the predicted drift) and d = d'.
+        Returns (that factor, the factor without drift tracking)."""
         cfg = self.cfg
         travel_m, heading = self._cur_travel_m, float(self._cur_pose[2])
-        e = abs(float(wrap_angle(heading - self.store.odom_heading_of(i) - theta_rad)))
+        m = float(wrap_angle(heading - self.store.odom_heading_of(i) - theta_rad))
+        e = abs(m)
         d = cfg.heading_tol_rad + cfg.heading_drift_rad_per_m * max(0.0, travel_m - self.store.travelled_m[i])
-        return float(np.exp(-(max(0.0, e - d) / cfg.heading_decay_rad) ** 2))
+        raw = float(np.exp(-(max(0.0, e - d) / cfg.heading_decay_rad) ** 2))
+        if self.drift is not None:
+            mean, std = self.drift.predict(travel_m, np.array([self.store.travelled_m[i]]))
+            d2 = cfg.drift_tol_rad + cfg.drift_sigmas * float(std[0])
+            if d2 < d:
+                e2 = abs(float(wrap_angle(m - float(mean[0]))))
+                return float(np.exp(-(max(0.0, e2 - d2) / cfg.heading_decay_rad) ** 2)), raw
+        return raw, raw
+
+    def _position_factor(self, i: int, pose: np.ndarray) -> float:
+        """exp(−(max(0, e − d) / drift_pos_decay_m)²): e = distance between the registration's
+        translation and the drift-corrected dead-reckoned position of the current frame in stored frame
+        i (`hiermap.verify.passes`), d = drift_pos_tol_m + (drift_pos_per_m + drift_pos_lever × the
+        predicted drift std) × the odometric travel between the two frames."""
+        cfg = self.cfg
+        assert self.drift is not None and self._codom is not None
+        gone = max(0.0, self._cur_travel_m - self.store.travelled_m[i])
+        _, std = self.drift.predict(self._cur_travel_m, np.array([self.store.travelled_m[i]]))
+        pred = self._codom.relative_pose(i, self._cur_pose, self._cur_travel_m, self.drift)
+        e = float(np.hypot(pred[0] - pose[0], pred[1] - pose[1]))
+        d = cfg.drift_pos_tol_m + (cfg.drift_pos_per_m + cfg.drift_pos_lever * float(std[0])) * gone
+        return float(np.exp(-(max(0.0, e - d) / cfg.drift_pos_decay_m) ** 2))
 
     def _pick(self, regs: list[Registration], idx: list[int], owner: list[tuple[int, float]],
               pts: np.ndarray, belief: Belief) -> tuple[Registration | None, float]:
@@ -246,15 +291,21 @@ class Verifier:
             score = reg.score if cur_er is None else freespace_scored(
                 reg.score, pts, cur_er, self.store.points_of(i), self.store.profile_of(i), reg.pose,
                 cfg.freespace_margin_m, cfg.freespace_power)
+            plain = score  # without the drift model's factors (what the drift model is offered)
             if cfg.heading_check and score > 0:
-                score *= self._heading_factor(idx[reg.index], float(reg.pose[2]))
-            conf = score
+                f_used, f_raw = self._heading_factor(idx[reg.index], float(reg.pose[2]))
+                score, plain = score * f_used, score * f_raw
+            if self._codom is not None and cfg.drift_position_check and score > 0 and len(self._codom):
+                score *= self._position_factor(idx[reg.index], reg.pose)
+            prior = 1.0
             if cfg.confidence == "score_x_prob":
-                conf *= owner[reg.index][1]
+                prior = owner[reg.index][1]
             elif cfg.confidence == "score_x_conf":
-                conf *= float(belief.confidence)
+                prior = float(belief.confidence)
+            conf = score * prior
             if conf > best_conf:
                 best, best_conf = replace(reg, score=float(score)), conf
+                self._plain_conf = plain * prior
         return best, float(best_conf)
 
 

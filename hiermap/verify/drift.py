@@ -1,0 +1,157 @@
+"""Heading-drift tracking between passes (`hiermap.verify`; our addition, not in the thesis).
+
+The verify stage checks a registration's rotation θ_T against the odometric heading change between
+the two frames (`Verifier._heading_factor`). Dead-reckoned heading drifts: on the Intel log by
+≈ −0.057 rad per metre of travel, nearly linearly (a heading bias; ≈ 29 rad over its 501 m), so
+between correct matches 50–100 m apart the raw odometric heading is off by ~2–5 rad (mod 2π) and a
+tolerance loose enough for them passes aliases seen at 90° or 180°. Each confident verified match
+between the current frame t and a stored frame j measures the drift *difference*
+
+    m = wrap(θ_odom(t) − θ_odom(j) − θ_T) ≈ E(s_t) − E(s_j)   (mod 2π),
+
+E(s) the odometric heading error as a function of the odometric travel s. `HeadingDrift` fits E
+online (causal: frame t uses the matches up to t) as a 1-D linear-Gaussian smoother, locally
+linear: knots every `knot_m` metres of travel carry (E_k, r_k), the drift and its rate, with the
+integrated random walk
+
+    E_{k+1} = E_k + r_k·Δ + w_E,  w_E ~ N(0, q_E·Δ);   r_{k+1} = r_k + w_r,  w_r ~ N(0, q_r·Δ);
+    E_0 = 0 (gauge),  r_0 ~ N(0, σ_r0²),
+
+E(s) linear between knots, and each accepted match a measurement of E(s_t) − E(s_j) with std
+`meas_std_rad`. The rate prior lets a bias learnt on one stretch predict a span no match has
+covered yet. Robustness (aliases are matches too): a measurement is unwrapped to the 2π branch
+nearest the prediction and accepted only when the prediction is unambiguous (predicted std ≤
+`max_std_rad`) and it lies within `gate_sigmas` predicted standard deviations (+ measurement
+noise) of it: a wrong-heading alias disagrees with a prediction made from earlier correct matches
+and is refused. `predict` gives the mean and std of E(s_t) − E(s_j) for any stored travel s_j, which
+the verifier uses in place of the raw odometric heading change when it is tighter.
+
+Cost: dense information matrix (2K × 2K, K = travel / knot_m); one Cholesky factorisation per frame
+at most (only after a new measurement or a new knot), then O(K²) per predicted pair. At the default
+10 m knots that is 100 unknowns on Intel (501 m), 384 on Infinite Corridor (1.9 km); a 100 km run
+would need a sparse or windowed solver (not done).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from hiermap.lcai.poses import wrap_angle
+
+_GAUGE_INFO = 1e8  # information of the E_0 = 0 prior (the drift is only defined up to a constant)
+
+
+class HeadingDrift:
+    """Online estimate of the odometric heading drift E(s) (rad) along the odometric travel s (m)."""
+
+    def __init__(self, knot_m: float = 10.0, rate_prior_rad_per_m: float = 0.05,
+                 drift_walk_rad_per_sqrt_m: float = 0.02, rate_walk: float = 0.001,
+                 meas_std_rad: float = 0.1, gate_sigmas: float = 3.0, max_std_rad: float = 0.6,
+                 gate_max_rad: float = np.pi) -> None:
+        if not (knot_m > 0 and rate_prior_rad_per_m > 0 and meas_std_rad > 0):
+            raise ValueError("knot_m, rate_prior_rad_per_m and meas_std_rad must be > 0")
+        self.knot_m = float(knot_m)
+        self.q_e = float(drift_walk_rad_per_sqrt_m) ** 2  # rad² per m
+        self.q_r = float(rate_walk) ** 2  # (rad/m)² per m
+        self.meas_var = float(meas_std_rad) ** 2
+        self.gate_sigmas = float(gate_sigmas)
+        self.max_std_rad = float(max_std_rad)
+        self.gate_max_rad = float(gate_max_rad)
+        self._n = 0  # knots
+        self._H = np.zeros((0, 0))
+        self._b = np.zeros(0)
+        self._r0_info = 1.0 / float(rate_prior_rad_per_m) ** 2
+        self._factor: tuple[np.ndarray, bool] | None = None
+        self._mean = np.zeros(0)
+        self.n_measurements = 0  # accepted
+        self.n_refused = 0
+        self._grow(2)
+
+    # -- model ---------------------------------------------------------------------------------------
+    def _grow(self, n_knots: int) -> None:
+        """Extend the knot grid to n_knots knots (prior rows for the new segments)."""
+        if n_knots <= self._n:
+            return
+        size = 2 * n_knots
+        H = np.zeros((size, size))
+        H[: 2 * self._n, : 2 * self._n] = self._H
+        b = np.zeros(size)
+        b[: 2 * self._n] = self._b
+        if self._n == 0:
+            H[0, 0] += _GAUGE_INFO
+            H[1, 1] += self._r0_info
+        d = self.knot_m
+        w_e, w_r = 1.0 / (self.q_e * d), 1.0 / (self.q_r * d)
+        for k in range(max(0, self._n - 1), n_knots - 1):
+            e0, r0, e1, r1 = 2 * k, 2 * k + 1, 2 * k + 2, 2 * k + 3
+            c = np.zeros(size)
+            c[[e1, e0, r0]] = (1.0, -1.0, -d)  # E_{k+1} − E_k − r_k·Δ
+            H += w_e * np.outer(c, c)
+            H[r1, r1] += w_r
+            H[r0, r0] += w_r
+            H[r0, r1] -= w_r
+            H[r1, r0] -= w_r
+        self._H, self._b, self._n = H, b, n_knots
+        self._factor = None
+
+    def _rows(self, s_now_m: float, s_then_m: np.ndarray) -> np.ndarray:
+        """(n, 2K) rows c with c·x = E(s_now) − E(s_then) (E linear between knots)."""
+        s_then = np.atleast_1d(np.asarray(s_then_m, np.float64))
+        need = int(np.floor(max(float(s_now_m), float(s_then.max(initial=0.0)), 0.0) / self.knot_m)) + 2
+        self._grow(need)
+        C = np.zeros((len(s_then), 2 * self._n))
+        for s, sign in ((np.full(len(s_then), float(s_now_m)), 1.0), (s_then, -1.0)):
+            u = np.maximum(s, 0.0) / self.knot_m
+            k = np.floor(u).astype(np.int64)
+            a = u - k
+            rows = np.arange(len(s_then))
+            np.add.at(C, (rows, 2 * k), sign * (1.0 - a))
+            np.add.at(C, (rows, 2 * k + 2), sign * a)
+        return C
+
+    def _solve(self) -> None:
+        if self._factor is None:
+            self._factor = scipy.linalg.cho_factor(self._H, lower=True, check_finite=False)
+            self._mean = scipy.linalg.cho_solve(self._factor, self._b, check_finite=False)
+
+    # -- public --------------------------------------------------------------------------------------
+    def predict(self, s_now_m: float, s_then_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean (n,) and std (n,) in radians of E(s_now) − E(s_then) for stored travels s_then (n,) m:
+        the odometric heading change between the two frames minus this is the drift-corrected one."""
+        C = self._rows(s_now_m, s_then_m)
+        self._solve()
+        assert self._factor is not None
+        mean = C @ self._mean
+        var = np.einsum("ij,ji->i", C, scipy.linalg.cho_solve(self._factor, C.T, check_finite=False))
+        return mean, np.sqrt(np.maximum(var, 0.0))
+
+    def drift_at(self, s_m: np.ndarray) -> np.ndarray:
+        """Mean drift E(s) (n,) rad at travels s_m (n,) m, relative to E(0) = 0 (the current estimate)."""
+        s = np.maximum(np.asarray(s_m, np.float64), 0.0)
+        self._grow(int(np.floor(float(s.max(initial=0.0)) / self.knot_m)) + 2)
+        self._solve()
+        e = self._mean[0::2]
+        return np.interp(s, self.knot_m * np.arange(self._n), e) - e[0]
+
+    def add(self, s_now_m: float, s_then_m: float, measured_rad: float) -> bool:
+        """Offer one match's measurement wrap(Δθ_odom − θ_T) (rad) of E(s_now) − E(s_then); True when
+        accepted (unambiguous prediction, within the gate), then the estimate includes it."""
+        mean, std = self.predict(s_now_m, np.array([s_then_m]))
+        mu, sd = float(mean[0]), float(std[0])
+        m = mu + float(wrap_angle(measured_rad - mu))  # the 2π branch nearest the prediction
+        gate = min(self.gate_max_rad, self.gate_sigmas * float(np.sqrt(sd * sd + self.meas_var)))
+        if sd > self.max_std_rad or abs(m - mu) > gate:
+            self.n_refused += 1
+            return False
+        self.add_unwrapped(s_now_m, s_then_m, m)
+        return True
+
+    def add_unwrapped(self, s_now_m: float, s_then_m: float, drift_rad: float) -> None:
+        """Add one measurement of E(s_now) − E(s_then) = drift_rad (rad, its 2π branch already chosen,
+        e.g. by `hiermap.verify.passes`), without the gate."""
+        c = self._rows(s_now_m, np.array([s_then_m]))[0]
+        self._H += np.outer(c, c) / self.meas_var
+        self._b += c * (float(drift_rad) / self.meas_var)
+        self._factor = None
+        self.n_measurements += 1

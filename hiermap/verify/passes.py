@@ -1,0 +1,95 @@
+"""Drift-corrected dead reckoning between passes (`hiermap.verify`; our addition, not in the thesis).
+
+A verified registration says where the current sensor is in a stored frame j's sensor frame. The
+odometry says the same thing once its heading drift is removed: integrating the odometric
+increments from j to the current frame t with the headings θ_odom(s) − E(s) (E the drift estimate of
+`hiermap.verify.drift.HeadingDrift`) gives a predicted relative position whose error, on the Intel
+log with the true drift, is 1.2 m (median; 90 %: 1.9 m) for correct matches 60–120 m of travel
+apart, against 24 m for the confident aliases (`docs/method-impl.md` §5): an alias of an identical
+office 20 m away registers with a small offset, the corrected odometry puts the vehicle 20 m away.
+
+`CorrectedOdometry` keeps, per stored frame, its unwrapped odometric heading, travel and the
+odometric increment from the previous stored frame, and the corrected trajectory (positions
+integrated with the corrected headings, (n, 3)); `refresh(drift)` recomputes that trajectory (O(n),
+after each new drift measurement), `append` extends it with the current drift estimate, and
+`relative_pose(j, odom_now, travel_now)` is the corrected pose of the current frame in stored frame
+j's frame, O(1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hiermap.lcai.poses import relative, wrap_angle
+from hiermap.verify.drift import HeadingDrift
+
+
+class CorrectedOdometry:
+    """Dead-reckoned trajectory of the stored frames with the heading drift estimate removed."""
+
+    def __init__(self) -> None:
+        self._odom = np.zeros((64, 3))  # raw dead-reckoned poses (x_m, y_m, theta_rad)
+        self._theta_u = np.zeros(64)  # unwrapped odometric heading, rad
+        self._travel = np.zeros(64)  # odometric travel, m
+        self._pc = np.zeros((64, 3))  # corrected (x_m, y_m, theta_rad), theta unwrapped
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def _corrected_step(self, k: int, odom: np.ndarray, theta_u: float, drift_rad: float) -> np.ndarray:
+        """Corrected pose (3,) of a frame following stored frame k (raw pose odom, unwrapped heading
+        theta_u, estimated drift drift_rad at its travel)."""
+        inc = relative(self._odom[k], odom)
+        th = self._pc[k, 2]
+        c, s = np.cos(th), np.sin(th)
+        return np.array([self._pc[k, 0] + c * inc[0] - s * inc[1], self._pc[k, 1] + s * inc[0] + c * inc[1],
+                         theta_u - drift_rad])
+
+    def _unwrapped(self, theta_rad: float) -> float:
+        if self._n == 0:
+            return float(theta_rad)
+        return float(self._theta_u[self._n - 1] + wrap_angle(theta_rad - self._odom[self._n - 1, 2]))
+
+    def append(self, odom_pose: np.ndarray, travel_m: float, drift: HeadingDrift | None) -> None:
+        """Store one frame (raw dead-reckoned pose (3,), travel m) with the drift estimate now."""
+        if self._n == len(self._odom):
+            grow = 2 * self._n
+            self._odom = np.concatenate([self._odom, np.zeros((grow - self._n, 3))])
+            self._pc = np.concatenate([self._pc, np.zeros((grow - self._n, 3))])
+            self._theta_u = np.concatenate([self._theta_u, np.zeros(grow - self._n)])
+            self._travel = np.concatenate([self._travel, np.zeros(grow - self._n)])
+        odom = np.asarray(odom_pose, np.float64)
+        th_u = self._unwrapped(float(odom[2]))
+        e = 0.0 if drift is None else float(drift.drift_at(np.array([travel_m]))[0])
+        if self._n == 0:
+            pc = np.array([odom[0], odom[1], th_u - e])
+        else:
+            pc = self._corrected_step(self._n - 1, odom, th_u, e)
+        k = self._n
+        self._odom[k], self._theta_u[k], self._travel[k], self._pc[k] = odom, th_u, travel_m, pc
+        self._n += 1
+
+    def refresh(self, drift: HeadingDrift) -> None:
+        """Recompute the corrected trajectory of every stored frame with the current drift estimate."""
+        n = self._n
+        if n == 0:
+            return
+        th = self._theta_u[:n] - drift.drift_at(self._travel[:n])
+        inc = relative(self._odom[: n - 1], self._odom[1:n]) if n > 1 else np.zeros((0, 3))
+        c, s = np.cos(th[:-1]), np.sin(th[:-1])
+        pc = np.zeros((n, 3))
+        pc[0, :2] = self._odom[0, :2]
+        pc[1:, 0] = pc[0, 0] + np.cumsum(c * inc[:, 0] - s * inc[:, 1])
+        pc[1:, 1] = pc[0, 1] + np.cumsum(s * inc[:, 0] + c * inc[:, 1])
+        pc[:, 2] = th
+        self._pc[:n] = pc
+
+    def relative_pose(self, j: int, odom_now: np.ndarray, travel_now_m: float, drift: HeadingDrift | None
+                      ) -> np.ndarray:
+        """Corrected pose (3,) of the current frame (raw pose odom_now (3,), travel m; not stored yet)
+        in stored frame j's sensor frame (x_m, y_m, theta_rad)."""
+        odom = np.asarray(odom_now, np.float64)
+        e = 0.0 if drift is None else float(drift.drift_at(np.array([travel_now_m]))[0])
+        cur = self._corrected_step(self._n - 1, odom, self._unwrapped(float(odom[2])), e)
+        return relative(self._pc[j], cur)
