@@ -21,7 +21,9 @@ from __future__ import annotations
 import numpy as np
 
 from hiermap.lcai.poses import relative, wrap_angle
-from hiermap.verify.drift import HeadingDrift
+from hiermap.verify.drift import DriftHypotheses, HeadingDrift
+
+Drift = HeadingDrift | DriftHypotheses
 
 
 class CorrectedOdometry:
@@ -51,7 +53,7 @@ class CorrectedOdometry:
             return float(theta_rad)
         return float(self._theta_u[self._n - 1] + wrap_angle(theta_rad - self._odom[self._n - 1, 2]))
 
-    def append(self, odom_pose: np.ndarray, travel_m: float, drift: HeadingDrift | None) -> None:
+    def append(self, odom_pose: np.ndarray, travel_m: float, drift: Drift | None) -> None:
         """Store one frame (raw dead-reckoned pose (3,), travel m) with the drift estimate now."""
         if self._n == len(self._odom):
             grow = 2 * self._n
@@ -70,7 +72,7 @@ class CorrectedOdometry:
         self._odom[k], self._theta_u[k], self._travel[k], self._pc[k] = odom, th_u, travel_m, pc
         self._n += 1
 
-    def refresh(self, drift: HeadingDrift) -> None:
+    def refresh(self, drift: Drift) -> None:
         """Recompute the corrected trajectory of every stored frame with the current drift estimate."""
         n = self._n
         if n == 0:
@@ -85,7 +87,7 @@ class CorrectedOdometry:
         pc[:, 2] = th
         self._pc[:n] = pc
 
-    def relative_pose(self, j: int, odom_now: np.ndarray, travel_now_m: float, drift: HeadingDrift | None
+    def relative_pose(self, j: int, odom_now: np.ndarray, travel_now_m: float, drift: Drift | None
                       ) -> np.ndarray:
         """Corrected pose (3,) of the current frame (raw pose odom_now (3,), travel m; not stored yet)
         in stored frame j's sensor frame (x_m, y_m, theta_rad)."""

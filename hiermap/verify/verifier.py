@@ -45,7 +45,7 @@ from hiermap.lcai.poses import wrap_angle
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
-from hiermap.verify.drift import HeadingDrift
+from hiermap.verify.drift import DriftHypotheses
 from hiermap.verify.freespace import erode, freespace_scored, polar_profile
 from hiermap.verify.nearest import nearest_in_chain
 from hiermap.verify.passes import CorrectedOdometry
@@ -70,14 +70,16 @@ class Verifier:
         self._n_steps = 0
         self._reg_conf = 0.0  # verified confidence of this frame's match before the box factor
         self._plain_conf = 0.0  # the same without the drift model's factors (then × the box factor)
-        self.drift: HeadingDrift | None = None  # heading-drift model (hiermap.verify.drift)
+        self.drift: DriftHypotheses | None = None  # heading-drift model (hiermap.verify.drift)
         self._codom: CorrectedOdometry | None = None  # drift-corrected dead reckoning (hiermap.verify.passes)
         if cfg.drift_tracking:
             self._codom = CorrectedOdometry()
-            self.drift = HeadingDrift(cfg.drift_knot_m, cfg.drift_rate_prior_rad_per_m,
-                                      cfg.drift_walk_rad_per_sqrt_m, cfg.drift_rate_walk,
-                                      cfg.drift_meas_std_rad, max_std_rad=cfg.drift_max_std_rad,
-                                      gate_max_rad=cfg.drift_gate_rad)
+            self.drift = DriftHypotheses(
+                cfg.drift_hypotheses, knot_m=cfg.drift_knot_m,
+                rate_prior_rad_per_m=cfg.drift_rate_prior_rad_per_m,
+                drift_walk_rad_per_sqrt_m=cfg.drift_walk_rad_per_sqrt_m, rate_walk=cfg.drift_rate_walk,
+                meas_std_rad=cfg.drift_meas_std_rad, max_std_rad=cfg.drift_max_std_rad,
+                gate_max_rad=cfg.drift_gate_rad)
 
     def _check(self, frame: Frame, label: Label, belief: Belief) -> None:
         seq = int(frame.seq)
@@ -120,7 +122,9 @@ class Verifier:
         if self.drift is not None and matched and self._plain_conf >= cfg.drift_min_conf:
             j = self._matched_index
             m = float(wrap_angle(odom[2] - self.store.odom_heading_of(j) - ver.T_matched_scan[2]))
-            if self.drift.add(self._cur_travel_m, self.store.travelled_m[j], m) and self._codom is not None:
+            n_before = self.drift.n_measurements
+            self.drift.add(self._cur_travel_m, self.store.travelled_m[j], m)
+            if self._codom is not None and (self.drift.split or self.drift.n_measurements != n_before):
                 self._codom.refresh(self.drift)
         if self._codom is not None:
             self._codom.append(odom, float(label.travelled_m), self.drift)
