@@ -48,9 +48,9 @@ class HeadingDrift:
     """Online estimate of the odometric heading drift E(s) (rad) along the odometric travel s (m)."""
 
     def __init__(self, knot_m: float = 10.0, rate_prior_rad_per_m: float = 0.05,
-                 drift_walk_rad_per_sqrt_m: float = 0.02, rate_walk: float = 0.001,
-                 meas_std_rad: float = 0.1, gate_sigmas: float = 3.0, max_std_rad: float = 0.6,
-                 gate_max_rad: float = np.pi) -> None:
+                 drift_walk_rad_per_sqrt_m: float = 0.04, rate_walk: float = 0.0001,
+                 meas_std_rad: float = 0.1, gate_sigmas: float = 3.0, max_std_rad: float = 1.0,
+                 gate_max_rad: float = 0.8) -> None:
         if not (knot_m > 0 and rate_prior_rad_per_m > 0 and meas_std_rad > 0):
             raise ValueError("knot_m, rate_prior_rad_per_m and meas_std_rad must be > 0")
         self.knot_m = float(knot_m)
