@@ -51,7 +51,7 @@ def test_the_prediction_tightens_with_matches_and_is_deterministic() -> None:
 
     a, b = run(), run()
     assert a == b
-    assert all(y <= x + 1e-12 for x, y in zip(a, a[1:]))
+    assert all(y <= x + 1e-12 for x, y in zip(a[:-1], a[1:], strict=True))
 
 
 @pytest.mark.parametrize("offset", [np.pi / 2, -np.pi / 2, np.pi])

@@ -173,7 +173,8 @@ class VerifyConfig(BaseModel):
                                    "between the two frames")
     drift_pos_per_m: float = Field(0.02, ge=0, description="accepted position disagreement grows by this "
                                    "per metre of travel between the two frames (odometric scale error)")
-    drift_pos_lever: float = Field(0.5, ge=0, description="... and by this × the predicted drift std (rad) × "
-                                   "that travel (heading uncertainty times lever arm)")
+    drift_pos_lever: float = Field(0.1, ge=0, description="... and by this × the predicted drift std (rad) × "
+                                   "that travel (heading uncertainty times lever arm; 0.1 measured best, 0 "
+                                   "sinks CSAIL: docs/method-impl.md §5)")
     drift_pos_decay_m: float = Field(1.0, gt=0, description="beyond the accepted disagreement, the factor is "
                                      "exp(−(excess / this)²)")

@@ -167,10 +167,11 @@ class DriftHypotheses:
     −4.28 and +2.00 rad both close the dead-reckoned loop to 2–3 m). The first such match splits the
     model into one hypothesis per branch whose implied drift stays within `split_sigmas` prior stds
     (at most `max_hypotheses`), plus the model without that match (the match may be an alias: a
-    corridor seen the opposite way also fixes a "branch"); later matches are offered to every hypothesis, each scores +1 for an
-    accepted and −1 for a refused measurement, and hypotheses more than `prune_margin` below the best
-    are dropped. `predict` answers with the best hypothesis where every surviving one agrees with it
-    (mod 2π, within `agree_rad`) and with an uninformative std (`AMBIGUOUS_STD_RAD`) where they do not.
+    corridor seen the opposite way also fixes a "branch"); later matches are offered to every
+    hypothesis, each scores +1 for an accepted and −1 for a refused measurement, and hypotheses more
+    than `prune_margin` below the best are dropped. `predict` answers with the best hypothesis where
+    every surviving one agrees with it (mod 2π, within `agree_rad`) and with an uninformative std
+    (`AMBIGUOUS_STD_RAD`) where they do not.
     """
 
     AMBIGUOUS_STD_RAD = 10.0
