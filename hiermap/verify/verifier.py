@@ -28,7 +28,13 @@ the filter on every frame, in seq order:
    `nearest_heading_rad` from every frame of that stretch;
 4. a confident match is propagated (`propagate`): for the next `propagate_gap` frames the stored
    frames nearest to the pose it predicts (∘ odometry) are candidates too, started at that pose;
-5. the current frame is stored under its own node (`label.node_id`) for later frames, with its polar
+5. heading-drift tracking (`drift`, `passes`; our addition): the confident matches so far fit the
+   odometric heading drift along the travel; where that model is informative, the heading factor
+   checks the rotation against the drift-corrected odometric heading change, and a position factor
+   checks the registration's translation against the drift-corrected dead reckoning between the two
+   frames; this frame's confident match (its confidence without those two factors) then teaches the
+   model;
+6. the current frame is stored under its own node (`label.node_id`) for later frames, with its polar
    profile (free space) and dead-reckoned pose.
 
 Bad input (duplicate/out-of-order seq, label/belief seq differing from the frame's) raises
