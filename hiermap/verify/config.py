@@ -178,3 +178,8 @@ class VerifyConfig(BaseModel):
                                    "sinks CSAIL: docs/method-impl.md §5)")
     drift_pos_decay_m: float = Field(1.0, gt=0, description="beyond the accepted disagreement, the factor is "
                                      "exp(−(excess / this)²)")
+    drift_box_reg_std_rad: float = Field(0.0, ge=0, description="> 0: the box factor and nearest-frame "
+                                         "naming use the inverse-variance mean of the registration's "
+                                         "rotation (this std) and the drift-corrected odometric heading "
+                                         "change (the drift model's std) where that model is informative; "
+                                         "0: the registration's rotation (default)")

@@ -236,7 +236,8 @@ class Verifier:
         self._reg_conf = float(conf)
         if cfg.nearest_chain_m > 0 or cfg.nearest_box_decay > 0:
             w, odom_w = self.store.odom_window(i, cfg.nearest_chain_m, max_travel_m)
-            i2, pose, ratio = nearest_in_chain(w, odom_w, i, self.store.odom_of(i), reg.pose,
+            reg_pose = self._fused_heading(i, reg.pose) if cfg.drift_box_reg_std_rad > 0 else reg.pose
+            i2, pose, ratio = nearest_in_chain(w, odom_w, i, self.store.odom_of(i), reg_pose,
                                                cfg.nearest_radius_m, cfg.nearest_heading_rad)
             if i2 != i:
                 i = i2
@@ -273,6 +274,23 @@ class Verifier:
                 e2 = abs(float(wrap_angle(m - float(mean[0]))))
                 return float(np.exp(-(max(0.0, e2 - d2) / cfg.heading_decay_rad) ** 2)), raw
         return raw, raw
+
+    def _fused_heading(self, i: int, pose: np.ndarray) -> np.ndarray:
+        """pose (3,) with its rotation replaced by the inverse-variance mean of the registration's
+        (std drift_box_reg_std_rad) and the drift-corrected odometric heading change from stored frame
+        i (std: the drift model's prediction), when the drift model is informative."""
+        if self.drift is None or self._codom is None or not len(self._codom):
+            return pose
+        _, std = self.drift.predict(self._cur_travel_m, np.array([self.store.travelled_m[i]]))
+        sd = float(std[0])
+        if sd >= self.cfg.drift_max_std_rad:
+            return pose
+        odo = float(self._codom.relative_pose(i, self._cur_pose, self._cur_travel_m, self.drift)[2])
+        r = self.cfg.drift_box_reg_std_rad
+        w = r * r / (r * r + sd * sd)  # weight of the odometric heading
+        out = np.array(pose, np.float64)
+        out[2] = float(wrap_angle(pose[2] + w * float(wrap_angle(odo - pose[2]))))
+        return out
 
     def _position_factor(self, i: int, pose: np.ndarray) -> float:
         """exp(−(max(0, e − d) / drift_pos_decay_m)²): e = distance between the registration's
