@@ -244,16 +244,27 @@ class ScenarioWatcher:
         self._lock = threading.Lock()
 
     def _on_sample(self, sample: Any) -> None:
+        from services.inbox import sample_items
+
+        try:
+            items = sample_items(sample)  # a batch (schemas/batch.py): each of its messages
+        except Exception:  # an envelope this observer cannot read does not count
+            self.undecodable += 1
+            return
+        for payload, _encoding, _prev in items:
+            self._on_message(str(sample.key_expr), payload)
+
+    def _on_message(self, key: str, payload: bytes) -> None:
         from schemas.codec import decode_any
 
         try:
-            msg = decode_any(sample.payload.to_bytes())
+            msg = decode_any(payload)
         except Exception:  # a payload this observer cannot decode does not count
             self.undecodable += 1
             return
-        vehicle = str(sample.key_expr).split("/")[-2]
+        vehicle = key.split("/")[-2]
         with self._lock:
-            if str(sample.key_expr).endswith("/belief"):
+            if key.endswith("/belief"):
                 self.beliefs[vehicle] = max(int(msg.seq), self.beliefs.get(vehicle, -1))
                 self.belief_seqs.setdefault(vehicle, set()).add(int(msg.seq))
             elif getattr(msg, "service", None) == "ingest" and msg.counters.get("done") == 1:

@@ -53,6 +53,8 @@ def diag_message(d: Diag, joiner: SeqJoiner, outputs: dict[str, Output]) -> Any:
     counters["pending"] = len(joiner.pending)
     for stream, out in outputs.items():
         counters[f"published_{stream}"] = out.published
+        if out.batches:  # batch samples sent (schemas/batch.py), each with 2+ of those messages
+            counters[f"batches_{stream}"] = out.batches
     for k, v in d.extra.items():
         if isinstance(v, dict):
             counters.update({f"{k}_{kk}": int(vv) for kk, vv in v.items()})

@@ -23,6 +23,12 @@ receive thread (then TCP, then the publisher's BLOCK congestion control) until t
 as a full queue did before. A full channel other than the one waited on cannot dead-lock the loop:
 a poke is delivered by the poking thread itself (local), so the next tick wakes the loop and it
 drains every channel. Locally produced items (a reply fetched in `setup`) go through `put`.
+
+Batches (`schemas.batch`): a sample whose encoding is a batch envelope is unpacked here into its
+per-seq items (each with its own chain link), in order, so the runtime, the joiner and custom
+handlers see exactly what plain samples give. An envelope that is not well formed is rejected
+whole: `on_bad_batch(stream, error)` (the runtime counts it as diag `rejected.batch` and logs the
+reason); none of its items is handed on.
 """
 
 from __future__ import annotations
@@ -35,19 +41,41 @@ from typing import Any
 
 import zenoh
 
+from schemas import batch
 from services.journal import prev_of
 
 POKE = "hiermap/poke"
 LOCAL = zenoh.Locality.SESSION_LOCAL
 Item = tuple[str, bytes, str, "int | None", float]  # stream, payload, encoding, prev seq, receive time
-Handler = Callable[[zenoh.Sample], Any]
+Handler = Callable[[str, bytes, str, "int | None"], Any]  # key, payload, encoding, prev seq
+BadBatch = Callable[[str, batch.BatchError], Any]
+
+
+def sample_items(sample: zenoh.Sample) -> list[tuple[bytes, str, int | None]]:
+    """(payload, encoding, prev) of each message a sample carries: itself, or a batch's items in
+    order. Raises `schemas.batch.BatchError` for a bad envelope (for subscribers outside an Inbox)."""
+    encoding = str(sample.encoding)
+    payload = sample.payload.to_bytes()
+    if not batch.is_batch(encoding):
+        return [(payload, encoding, prev_of(sample))]
+    enc = batch.item_encoding(encoding)
+    return [(item, enc, prev) for prev, item in batch.unpack(payload)]
 
 
 class Inbox:
     """FIFO channels by stream name, drained in turns by the one main loop (see the module docstring)."""
 
-    def __init__(self, session: zenoh.Session, capacity: int, stop: threading.Event, tick_s: float = 0.05):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        capacity: int,
+        stop: threading.Event,
+        tick_s: float = 0.05,
+        on_bad_batch: BadBatch | None = None,
+    ):
         self.session = session
+        self.on_bad_batch = on_bad_batch
+        self.batches = 0  # batch samples unpacked
         self.capacity = capacity
         self.stop = stop
         self.tick_s = tick_s
@@ -62,7 +90,8 @@ class Inbox:
 
     def subscribe(self, stream: str, key: str, handler: Handler | None = None) -> None:
         """A FIFO channel on `key`. Its samples come out of `drain` as `Item`s of `stream`, or, with a
-        `handler`, are passed to `handler(sample)` on the loop's thread (custom subscriptions)."""
+        `handler`, are passed to `handler(key, payload, encoding, prev)` on the loop's thread (custom
+        subscriptions), once per message (a batch's items one by one)."""
         sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(self.capacity))
         self.streams.append((stream, key, sub, handler))
         self._by_stream[stream] = (key, sub, handler)
@@ -98,13 +127,7 @@ class Inbox:
                 encoding = str(sample.encoding)
                 if self._is_poke(sample, encoding):
                     continue
-                n += 1
-                if handler is not None:
-                    handler(sample)
-                else:
-                    out.append(
-                        (stream, sample.payload.to_bytes(), encoding, prev_of(sample), time.monotonic())
-                    )
+                n += self._take(stream, sample, encoding, handler, out)
             active = still
         return out, n
 
@@ -132,10 +155,39 @@ class Inbox:
         encoding = str(sample.encoding)
         if self._is_poke(sample, encoding):
             return None
+        out: list[Item] = []
+        self._take(stream, sample, encoding, handler, out)
+        if len(out) > 1:
+            self.local.extend(out[1:])  # the rest of a batch: drained first, in order
+        return out[0] if out else None
+
+    def _take(
+        self, stream: str, sample: zenoh.Sample, encoding: str, handler: Handler | None, out: list[Item]
+    ) -> int:
+        """Hand on the messages of one sample (a batch's items in order); returns how many."""
+        payload = sample.payload.to_bytes()
+        if batch.is_batch(encoding):
+            try:
+                entries = batch.unpack(payload)
+            except batch.BatchError as exc:
+                if self.on_bad_batch is not None:
+                    self.on_bad_batch(stream, exc)
+                return 1
+            self.batches += 1
+            enc = batch.item_encoding(encoding)
+            if handler is not None:
+                key = str(sample.key_expr)
+                for prev, item in entries:
+                    handler(key, item, enc, prev)
+            else:
+                now = time.monotonic()
+                out.extend((stream, item, enc, prev, now) for prev, item in entries)
+            return len(entries)
         if handler is not None:
-            handler(sample)
-            return None
-        return stream, sample.payload.to_bytes(), encoding, prev_of(sample), time.monotonic()
+            handler(str(sample.key_expr), payload, encoding, prev_of(sample))
+        else:
+            out.append((stream, payload, encoding, prev_of(sample), time.monotonic()))
+        return 1
 
     def wake(self) -> None:
         """Wake a blocked loop now (stop, a resync trigger) instead of at the next tick."""

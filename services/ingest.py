@@ -141,8 +141,12 @@ class IngestStage(StageLogic):
 
     # flow control: newest belief seen (on the runtime's main loop; the publisher thread waits on `cond`)
     def _on_belief(self, sample: zenoh.Sample) -> None:
+        self.on_belief(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
+
+    def on_belief(self, key: str, payload: bytes, encoding: str, prev: int | None = None) -> None:
+        """One belief (a live message, an item of a batch, or a query reply): advance the window."""
         try:
-            belief = wire.decode(sample.payload.to_bytes(), str(sample.encoding), m.Belief)
+            belief = wire.decode(payload, encoding, m.Belief)
             if belief.vehicle != self.settings.vehicle:
                 raise wire.Invalid(
                     f"belief.vehicle={belief.vehicle!r} but this ingest feeds {self.settings.vehicle!r}"
@@ -178,15 +182,18 @@ class IngestStage(StageLogic):
         log.warning("%s/ingest rejected %s input (%s): %s", self.settings.vehicle, what, reason, exc)
 
     def _on_skip(self, sample: zenoh.Sample) -> None:
+        self.on_skip(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
+
+    def on_skip(self, key: str, payload: bytes, encoding: str, prev: int | None = None) -> None:
         """A skip marker: a stage on the belief path dropped this frame, so release its credit."""
-        service = str(sample.key_expr).rsplit("/", 1)[-1]
+        service = key.rsplit("/", 1)[-1]
         if service not in BELIEF_PATH:
             return  # e.g. verify or lcai: off the frame -> belief path, the belief still comes
         try:
-            marker = wire.decode(sample.payload.to_bytes(), str(sample.encoding), m.Diagnostics)
+            marker = wire.decode(payload, encoding, m.Diagnostics)
             if marker.vehicle != self.settings.vehicle or marker.service != service:
                 raise wire.Invalid(
-                    f"skip marker vehicle={marker.vehicle!r} service={marker.service!r} on {sample.key_expr}"
+                    f"skip marker vehicle={marker.vehicle!r} service={marker.service!r} on {key}"
                 )
         except InputError as exc:
             self._reject(exc, "skip")
@@ -207,8 +214,8 @@ class IngestStage(StageLogic):
         assert runtime.session is not None
         self.runtime = runtime
         self.trace = runtime.trace
-        runtime.subscribe(self.keys.belief, self._on_belief)  # handled on the main loop (services/inbox.py)
-        runtime.subscribe(self.keys.skip_all, self._on_skip)
+        runtime.subscribe(self.keys.belief, self.on_belief)  # handled on the main loop (services/inbox.py)
+        runtime.subscribe(self.keys.skip_all, self.on_skip)
         self.resync(runtime)
         self._thread = threading.Thread(target=self._publish_all, name="ingest-publish", daemon=True)
         self._thread.start()
@@ -244,8 +251,17 @@ class IngestStage(StageLogic):
             t0, stamp0 = time.monotonic(), self.frames[0].stamp_s
             self.t_first = t0
             encoding = codec.encoding_string(m.Frame)
+            # Frames that may go now are staged and sent as one batch sample (schemas/batch.py) when
+            # the next frame has to wait (credit, pace) or the batch is full; paced, every frame
+            # waits for its time, so each one travels alone.
             for i, frame in enumerate(self.frames):
                 with self.cond:
+                    if i - self._done_count() >= s.window:
+                        self.cond.release()
+                        try:
+                            out.flush()
+                        finally:
+                            self.cond.acquire()
                     while i - self._done_count() >= s.window and not self.runtime.stop.is_set():
                         self.cond.wait(0.5)
                 if self.runtime.stop.is_set():
@@ -253,15 +269,18 @@ class IngestStage(StageLogic):
                 if s.hz is not None or rate is not None:
                     due = t0 + (i / s.hz if s.hz is not None else (frame.stamp_s - stamp0) / rate)
                     delay = due - time.monotonic()
-                    if delay > 0 and self.runtime.stop.wait(delay):
-                        return
+                    if delay > 0:
+                        out.flush()
+                        if self.runtime.stop.wait(delay):
+                            return
                 with self.cond:
                     if frame.seq > self.acked:
                         self.sent_at[frame.seq] = time.monotonic()
-                out.put(frame.seq, self.payloads[i], encoding)
+                out.stage(frame.seq, self.payloads[i], encoding)
                 if self.trace is not None:
                     self.trace.mark("put:frame", frame.seq)
                 self.published += 1
+            out.flush()
             with self.cond:
                 while self._done_count() < len(self.seqs) and not self.runtime.stop.is_set():
                     self.cond.wait(0.5)

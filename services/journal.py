@@ -6,8 +6,11 @@ inclusive), `?last=N`, and a plain `get` = the latest value. Each sample carries
 the previous seq published on that key (`-1` first): the chain `SeqJoiner` uses to detect losses
 and drops. Zenoh separates selector parameters with ';' (`&` is accepted too). A put made while
 the router is away is dropped by zenoh but stays in the journal (counted as `published_offline`);
-consumers fetch it back when they resync. `Watermarks` follows those chains on the consumer side (per
-key, the newest seq held without a gap), so a resync can ask each key only for what is after it.
+consumers fetch it back when they resync. Batching (`stage` + `flush`, `schemas.batch`): messages
+staged between two flushes go out as one batch sample (or as a plain sample when there is one),
+each journaled at once with its own chain link; queries still answer per seq. `Watermarks`
+follows those chains on the consumer side (per key, the newest seq held without a gap), so a
+resync can ask each key only for what is after it.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import threading
 import zenoh
 
 from hiermap.errors import InputError
+from schemas import batch
 
 BLOCK = zenoh.CongestionControl.BLOCK
 RELIABLE = zenoh.Reliability.RELIABLE
@@ -96,6 +100,7 @@ class Output:
         key: str,
         history_max: int,
         connected: threading.Event | None = None,
+        batching: bool = True,
     ):
         self.key = key
         self.connected = connected  # cleared while the router is away (services/stage.py)
@@ -107,9 +112,22 @@ class Output:
         self._pub = session.declare_publisher(key, congestion_control=BLOCK, reliability=RELIABLE)
         self._queryable = session.declare_queryable(key, self._on_query, complete=True)
         self.published = 0
+        self.batches = 0  # batch samples sent (each holds 2..MAX_BATCH_COUNT messages)
+        self.batching = batching
+        self._staged: list[tuple[int, bytes, bytes]] = []  # prev, payload, attachment (see `stage`)
+        self._staged_encoding = ""
+        self._staged_bytes = 0
 
     def put(self, seq: int, payload: bytes, encoding: str) -> None:
-        """Publish one message of `seq`; its attachment is the previous seq sent on this key (the chain)."""
+        """Publish one message of `seq` now (with whatever was staged before it); its attachment is
+        the previous seq sent on this key (the chain)."""
+        self.stage(seq, payload, encoding)
+        self.flush()
+
+    def stage(self, seq: int, payload: bytes, encoding: str) -> None:
+        """Journal one message of `seq` (chain link = the previous seq on this key) and hold it for the
+        next `flush`, which sends everything held as one batch. Call `flush` before anything that
+        waits (the receivers see the messages only then)."""
         with self._lock:
             if seq not in self._journal and self._journal and seq < next(reversed(self._journal)):
                 raise InputError(f"{self.key}: seq {seq} published after {next(reversed(self._journal))}")
@@ -119,10 +137,42 @@ class Output:
             self._journal.setdefault(seq, []).append((payload, encoding, attachment))
             while len(self._journal) > self.history_max:
                 del self._journal[next(iter(self._journal))]
+        staged = self._staged
+        if staged and (
+            encoding != self._staged_encoding
+            or len(staged) >= batch.MAX_BATCH_COUNT
+            or self._staged_bytes + len(payload) + 12 > batch.MAX_BATCH_BYTES
+        ):
+            self.flush()
+            staged = self._staged
+        if not staged:
+            self._staged_encoding = encoding
+            self._staged_bytes = 8
+        staged.append((self._prev, payload, attachment))
+        self._staged_bytes += len(payload) + 12
+
+    def flush(self) -> None:
+        """Send what `stage` held: one plain sample for one message, else batch samples (at most
+        `MAX_BATCH_COUNT` messages / `MAX_BATCH_BYTES` each; a message too big for a batch goes plain)."""
+        staged = self._staged
+        if not staged:
+            return
+        items, self._staged = staged, []
+        encoding = self._staged_encoding
+        benc = batch.batch_encoding(encoding) if self.batching else None
+        if len(items) == 1 or benc is None or self._staged_bytes > batch.MAX_BATCH_BYTES:
+            for _prev, payload, attachment in items:
+                self._send(payload, encoding, attachment, 1)
+            return
+        envelope = batch.pack([(prev, payload) for prev, payload, _att in items])
+        self._send(envelope, benc, items[0][2], len(items))
+        self.batches += 1
+
+    def _send(self, payload: bytes, encoding: str, attachment: bytes, count: int) -> None:
         self._pub.put(payload, encoding=encoding, attachment=attachment)
-        self.published += 1
+        self.published += count
         if self.connected is not None and not self.connected.is_set():
-            self.published_offline += 1
+            self.published_offline += count
 
     def select(
         self, first: int | None, last_seq: int | None, newest: int | None

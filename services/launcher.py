@@ -27,7 +27,7 @@ from typing import Any
 import zenoh
 
 from hiermap.errors import HiermapError, InputError
-from schemas import codec
+from schemas import batch, codec
 from schemas import messages as m
 from schemas.recording_peek import peek
 from services.catalog import PIPELINE
@@ -191,23 +191,30 @@ class Observer:
                 self._notified = now
                 self.cond.notify_all()
 
-    def _on_belief(self, sample: zenoh.Sample) -> None:
-        # the header's seq and vehicle (framing checked, `peek`): this monitor tracks progress only,
-        # the stages validate every value they consume
+    @staticmethod
+    def _newest(sample: zenoh.Sample, cls: type) -> dict[str, Any] | None:
+        """The header of the newest message a sample carries (a batch's last item): seq and vehicle,
+        framing checked (`peek`). This monitor tracks progress only; the stages validate every value
+        they consume. None for anything that does not parse."""
+        payload = sample.payload.to_bytes()
         try:
-            f = peek(sample.payload.to_bytes(), m.Belief)
+            if batch.is_batch(str(sample.encoding)):
+                payload = batch.unpack(payload)[-1][1]
+            return peek(payload, cls)
         except InputError:
-            return
-        with self.cond:
-            self._newer(self.belief_seq, "belief", f["vehicle"], f["seq"])
+            return None
+
+    def _on_belief(self, sample: zenoh.Sample) -> None:
+        f = self._newest(sample, m.Belief)
+        if f is not None:
+            with self.cond:
+                self._newer(self.belief_seq, "belief", f["vehicle"], f["seq"])
 
     def _on_verification(self, sample: zenoh.Sample) -> None:
-        try:
-            f = peek(sample.payload.to_bytes(), m.Verification)
-        except InputError:
-            return
-        with self.cond:
-            self._newer(self.verify_seq, "verify", f["vehicle"], f["seq"])
+        f = self._newest(sample, m.Verification)
+        if f is not None:
+            with self.cond:
+                self._newer(self.verify_seq, "verify", f["vehicle"], f["seq"])
 
     def _on_diag(self, sample: zenoh.Sample) -> None:
         try:

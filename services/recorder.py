@@ -206,8 +206,9 @@ class RecorderStage(StageLogic):
                 metadata={"source": "hiermap recorder"},
             )
         s = runtime.session
-        runtime.subscribe(f"{self.keys.base}/**", self._on_sample)  # on the main loop (services/inbox.py)
-        runtime.subscribe(self.keys.all_uav_images, self._on_sample)
+        # on the main loop, one call per message (a batch's items one by one; services/inbox.py)
+        runtime.subscribe(f"{self.keys.base}/**", self.ingest)
+        runtime.subscribe(self.keys.all_uav_images, self.ingest)
         self._q = s.declare_queryable(self.keys.query_history, self._on_history, complete=True)
         self.resync(runtime)
 

@@ -40,6 +40,12 @@ class ServiceSettings(BaseSettings):
         "batch (default: 0.02 s for recorder and lcai, off the frame path; 0 elsewhere).",
     )
 
+    batching: bool = Field(
+        True,
+        description="Publish the outputs of several seqs processed in one go as one batch sample "
+        "(schemas/batch.py; a single message always travels plain). False: one sample per message.",
+    )
+
     @field_validator("prefix", "vehicle")
     @classmethod
     def _chunk(cls, value: str) -> str:

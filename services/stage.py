@@ -25,6 +25,12 @@ subscriptions (ingest: beliefs and skip markers). Triggers are debounced by `RES
 Skip markers: a seq whose `process()` raises a `HiermapError` (e.g. `FrameRejected`) publishes a
 `Diagnostics` on `<p>/<v>/skip/<stage>` (journaled like any output), so the ingest can release the
 credit of a frame that will never get a belief.
+
+Batching under back-pressure: the outputs of every seq released in one `_drain_ready` are staged
+(journaled at once, each with its chain link) and flushed at its end, so a stage that finds several
+seqs ready publishes them as one batch sample per key (`schemas.batch`; `Output.flush`); at a paced
+rate one seq is ready at a time and every sample is plain. The inbox unpacks batches into the same
+per-seq items (a bad envelope is rejected whole: diag `rejected.batch`).
 """
 
 from __future__ import annotations
@@ -39,12 +45,13 @@ from typing import Any, ClassVar
 import zenoh
 
 from hiermap.errors import HiermapError, InputError
+from schemas import batch
 from services import wire
 from services.common import HopTrace
 from services.diag import Diag, diag_message
-from services.inbox import Inbox, Item
+from services.inbox import Inbox, Item, sample_items
 from services.join import SeqJoiner
-from services.journal import BLOCK, RELIABLE, Output, parse_range, prev_of, query_params
+from services.journal import BLOCK, RELIABLE, Output, parse_range, query_params
 from services.process import install_stop_handlers, parent_alive
 from services.session import open_session, zenoh_config
 from services.settings import ServiceSettings
@@ -175,13 +182,13 @@ class StageRuntime:
             )
             self._diag_q = session.declare_queryable(self.keys.diag, self._on_diag_query)
             for stream, key in self.logic.outputs().items():
-                self.outputs[stream] = Output(session, key, s.history_max, self.connected)
+                self.outputs[stream] = Output(session, key, s.history_max, self.connected, s.batching)
             if any(spec.joined for spec in self._inputs.values()):
                 self.skip_output = Output(
-                    session, self.keys.skip(self.logic.name), s.history_max, self.connected
+                    session, self.keys.skip(self.logic.name), s.history_max, self.connected, s.batching
                 )
                 self.outputs["skip"] = self.skip_output
-            self.inbox = Inbox(session, s.queue_size, self.stop)
+            self.inbox = Inbox(session, s.queue_size, self.stop, on_bad_batch=self._bad_batch)
             for stream, spec in self._inputs.items():
                 self.inbox.subscribe(stream, spec.key)
             subs = [session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive)]
@@ -282,8 +289,9 @@ class StageRuntime:
             log.info("%s/%s: recovered %d samples of %s", self.settings.vehicle, self.logic.name, new, stream)
 
     def subscribe(self, key: str, handler: Any) -> None:
-        """A subscription of the stage's own (not an `Input`): `handler(sample)` runs on the main loop
-        for each sample of `key` (call from `setup`)."""
+        """A subscription of the stage's own (not an `Input`): `handler(key, payload, encoding, prev)`
+        runs on the main loop for each message of `key`, a batch's items one by one (call from
+        `setup`)."""
         self.inbox.subscribe(f"custom:{key}", key, handler)
 
     def get_all(self, selector: str) -> Iterator[zenoh.Sample]:
@@ -313,10 +321,22 @@ class StageRuntime:
                 )
 
     def fetch(self, key: str, first: int = 0) -> list[tuple[bytes, str, int | None]]:
-        """History of `key` from seq `first` on, as served by its producer's `Output`."""
-        return [
-            (s.payload.to_bytes(), str(s.encoding), prev_of(s)) for s in self.get_all(f"{key}?from={first}")
-        ]
+        """History of `key` from seq `first` on, as served by its producer's `Output` (one reply per
+        message; a batch reply would be unpacked)."""
+        return [item for s in self.get_all(f"{key}?from={first}") for item in self.messages(s, key)]
+
+    def messages(self, sample: zenoh.Sample, what: str) -> list[tuple[bytes, str, int | None]]:
+        """(payload, encoding, prev) of each message of a reply or sample (`sample_items`); a bad
+        batch envelope is counted and logged like a bad live one, and gives nothing."""
+        try:
+            return sample_items(sample)
+        except batch.BatchError as exc:
+            self._bad_batch(what, exc)
+            return []
+
+    def _bad_batch(self, stream: str, exc: batch.BatchError) -> None:
+        self.diag.received += 1
+        self.diag.reject("batch", str(exc), stream)
 
     def _catch_up(self, first: int = 0, streams: tuple[str, ...] | None = None) -> None:
         """Fetch upstream outputs' history and feed it like live samples (duplicates are dropped)."""
@@ -437,13 +457,19 @@ class StageRuntime:
                 outs = []
             if trace is not None:
                 trace.mark("p1", seq)
-            self._publish_all(outs)
+            self._publish_all(outs, flush=False)
             self.diag.processed += 1
             self.diag.last_seq = seq
             self._last_progress = time.monotonic()
             t0 = self._recv_time.pop(seq, None)
             if t0 is not None:
                 self.diag.latency_ms.append((time.monotonic() - t0) * 1e3)
+        self.flush()
+
+    def flush(self) -> None:
+        """Send what the outputs staged (one sample or batch per key), skip markers last."""
+        for out in self.outputs.values():
+            out.flush()
 
     def _call(self, fn: Any, *args: Any) -> list[tuple[str, Any]]:
         try:
@@ -467,13 +493,19 @@ class StageRuntime:
             rejected={reason: 1},
         )
         payload, encoding = wire.encode(marker)
-        self.skip_output.put(seq, payload, encoding)
+        self.skip_output.stage(seq, payload, encoding)  # flushed at the end of the drain
 
-    def _publish_all(self, outs: list[tuple[str, Any]]) -> None:
+    def _publish_all(self, outs: list[tuple[str, Any]], flush: bool = True) -> None:
+        """Journal and publish `outs`; `flush=False` stages them for the next `flush` (one batch per
+        key for every seq of a drain)."""
         for stream, msg in outs:
             payload, encoding = wire.encode(msg)
             seq = int(getattr(msg, "seq", 0))
-            self.outputs[stream].put(seq, payload, encoding)
+            out = self.outputs[stream]
+            if flush:
+                out.put(seq, payload, encoding)
+            else:
+                out.stage(seq, payload, encoding)
             if self.trace is not None:
                 self.trace.mark(f"put:{stream}", seq)
 
@@ -492,6 +524,8 @@ class StageRuntime:
                 self.stop.set()
 
     def diag_message(self) -> Any:
+        if getattr(self, "inbox", None) is not None and self.inbox.batches:
+            self.diag.extra["batches_received"] = self.inbox.batches
         for stream, out in self.outputs.items():
             if out.published_offline:
                 self.diag.extra[f"published_offline_{stream}"] = out.published_offline

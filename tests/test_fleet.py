@@ -261,6 +261,7 @@ def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tm
 
     from schemas import messages as m
     from services import wire
+    from services.inbox import sample_items
     from services.launcher import start_system
 
     fa, fb, oa, ob = fleet
@@ -270,9 +271,10 @@ def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tm
 
     def collect(stream: str, cls: type):
         def on_sample(sample) -> None:  # noqa: ANN001
-            msg = wire.decode(sample.payload.to_bytes(), str(sample.encoding), cls)
+            # at --rate max a sample may be a batch of several seqs (schemas/batch.py)
+            msgs = [wire.decode(p, e, cls) for p, e, _prev in sample_items(sample)]
             with cond:
-                got[stream].append(msg)
+                got[stream].extend(msgs)
                 cond.notify_all()
         return on_sample
 

@@ -36,8 +36,8 @@ def test_inbox_keeps_per_key_order_and_runs_handlers_on_the_loop(zenoh_router: s
         inbox.subscribe("a", "t/a")
         inbox.subscribe("b", "t/b")
         handled: list[tuple[bytes, str]] = []
-        inbox.subscribe("custom:t/c", "t/c", lambda s: handled.append((s.payload.to_bytes(),
-                                                                         threading.current_thread().name)))
+        inbox.subscribe("custom:t/c", "t/c", lambda _key, payload, _enc, _prev: handled.append(
+            (payload, threading.current_thread().name)))
         # the router has matched the three subscriptions once a probe on each came through
         for key in ("t/a", "t/b", "t/c"):
             t_end = time.monotonic() + 20

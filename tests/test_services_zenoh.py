@@ -375,6 +375,7 @@ def test_one_stage_against_the_router_fixture_scripted_frames(zenoh_router) -> N
     from schemas import codec
     from schemas import messages as m
     from schemas.recording import read_frames
+    from services.inbox import sample_items
     from services.session import open_session, zenoh_config
 
     frames = list(read_frames(REC))[:40]
@@ -391,9 +392,10 @@ def test_one_stage_against_the_router_fixture_scripted_frames(zenoh_router) -> N
             got: list = []
             cond = threading.Condition()
 
-            def on_label(sample: zenoh.Sample) -> None:
+            def on_label(sample: zenoh.Sample) -> None:  # a batch of labels when several were ready
+                labels = [codec.decode(p, m.Label) for p, _enc, _prev in sample_items(sample)]
                 with cond:
-                    got.append(codec.decode(sample.payload.to_bytes(), m.Label))
+                    got.extend(labels)
                     cond.notify_all()
 
             sub = s.declare_subscriber("hiermap/ugv1/label", on_label)
