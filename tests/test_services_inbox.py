@@ -4,6 +4,7 @@ input, and back-pressure of a full channel that never dead-locks the loop."""
 
 from __future__ import annotations
 
+import struct
 import threading
 import time
 
@@ -138,4 +139,65 @@ def test_a_full_channel_back_pressures_the_sender_without_dead_locking(zenoh_rou
                 inbox.wait("wanted")  # blocks on the other channel: only the tick wakes it
         sender.join(30)
         assert sent.is_set() and got == [str(i).encode() for i in range(400)]
+        inbox.close()
+
+
+def test_batches_arrive_unpacked_in_order_and_a_bad_envelope_is_rejected_whole(zenoh_router: str) -> None:
+    """The producer side (`Output.stage` + `flush`) over the router: staged messages travel as one
+    batch sample (a single one as a plain sample), the inbox hands on every item in order with its
+    own chain link and encoding, a custom handler gets them one by one, a bad envelope is reported
+    to `on_bad_batch` and none of it is handed on, and history queries still answer per seq."""
+    from schemas import batch
+    from services.journal import Output
+
+    enc = "application/octet-stream;hiermap.Label/1"
+    stop = threading.Event()
+    bad: list[tuple[str, str]] = []
+    with open_session(zenoh_config(connect=zenoh_router)) as rx, \
+            open_session(zenoh_config(connect=zenoh_router)) as tx:
+        inbox = Inbox(rx, capacity=64, stop=stop, tick_s=0.05,
+                      on_bad_batch=lambda s, e: bad.append((s, str(e))))
+        inbox.subscribe("a", "t/ba")
+        handled: list[tuple[str, bytes, str, int | None]] = []
+        inbox.subscribe("custom:t/bc", "t/bc", lambda *args: handled.append(args))
+        for key in ("t/ba", "t/bc"):  # matched once a probe came through
+            t_end = time.monotonic() + 20
+            while time.monotonic() < t_end:
+                tx.put(key, b"probe", encoding="x")
+                if inbox.drain()[1]:
+                    break
+                inbox.wait(None)
+        while inbox.drain()[1]:
+            pass
+        handled.clear()
+        out, custom = Output(tx, "t/ba", 1000), Output(tx, "t/bc", 1000)
+        msg = [f"message-{i:03d}".encode() for i in range(80)]
+        for i in range(70):  # 64 (the cap) + 6: two batch samples
+            out.stage(i, msg[i], enc)
+        out.flush()
+        out.put(70, msg[70], enc)  # alone: a plain sample
+        tx.put("t/ba", b"HMB1" + struct.pack("<I", 99), encoding=batch.batch_encoding(enc))  # bad count
+        for i in (71, 73, 74):  # a gap in the seqs: the links say so
+            out.stage(i, msg[i], enc)
+        out.flush()
+        for i in range(5):
+            custom.stage(i, msg[i], enc)
+        custom.flush()
+        assert out.batches == 3 and out.published == 74 and custom.batches == 1
+        got = [it for it in _drain_until(inbox, 74) if it[1] != b"probe"]
+        assert [p for _s, p, *_ in got] == [msg[i] for i in (*range(71), 71, 73, 74)]
+        assert [prev for *_x, prev, _t in got] == [-1, *range(70), 70, 71, 73]
+        assert {e for _s, _p, e, *_ in got} == {enc}
+        assert bad and bad[0][0] == "a" and "Batch.count: 99" in bad[0][1] and len(bad) == 1
+        t_end = time.monotonic() + 20
+        while len([h for h in handled if h[1] != b"probe"]) < 5 and time.monotonic() < t_end:
+            inbox.wait("a")
+            inbox.drain()
+        assert [h for h in handled if h[1] != b"probe"] == [("t/bc", msg[i], enc, i - 1) for i in range(5)]
+        assert inbox.batches == 4
+        # the journal answers per seq, plain samples with their own links
+        replies = [r.ok for r in rx.get("t/ba?from=60;to=73", timeout=10,
+                                        consolidation=zenoh.ConsolidationMode.NONE) if r.ok is not None]
+        assert [r.payload.to_bytes() for r in replies] == [msg[i] for i in (*range(60, 72), 73)]
+        assert {str(r.encoding) for r in replies} == {enc}
         inbox.close()

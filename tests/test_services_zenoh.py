@@ -102,6 +102,14 @@ def test_rate_max_equals_offline_and_serves_late_joiners(tmp_path, offline_refer
         assert verify["processed"] == verify["published_verification"] == limit
         assert verify["verified"] == sum(v.node_id >= 0 for v in ref["verify"]) > 0
         assert status["ugv1/ingest"]["counters"]["done"] == 1
+        # at --rate max the ingest sends its window in batches and the stages drain several seqs at
+        # once (schemas/batch.py): batches went through every hop, and no chain had to be repaired
+        # from history (a batch that lost or reordered a message would break a chain: repairs > 0)
+        counters = {name: status[f"ugv1/{name}"]["counters"] for name in (*PIPELINE, "ingest")}
+        assert counters["ingest"].get("batches_frame", 0) > 0
+        assert counters["segmentation"].get("batches_label", 0) > 0
+        assert all(counters[n].get("batches_received", 0) > 0 for n in ("segmentation", "eigenspace", "bayes"))
+        assert {n: c.get("repairs", 0) for n, c in counters.items()} == {n: 0 for n in counters}
         # the lcai map query: the unoptimized chain over every submap so far
         config = system.observer.latest("hiermap/ugv1/query/map")
         n_submaps = ref["label"][-1].submap_id + 1
