@@ -108,7 +108,8 @@ def test_rate_max_equals_offline_and_serves_late_joiners(tmp_path, offline_refer
         counters = {name: status[f"ugv1/{name}"]["counters"] for name in (*PIPELINE, "ingest")}
         assert counters["ingest"].get("batches_frame", 0) > 0
         assert counters["segmentation"].get("batches_label", 0) > 0
-        assert all(counters[n].get("batches_received", 0) > 0 for n in ("segmentation", "eigenspace", "bayes"))
+        hot = ("segmentation", "eigenspace", "bayes")
+        assert all(counters[n].get("batches_received", 0) > 0 for n in hot)
         assert {n: c.get("repairs", 0) for n, c in counters.items()} == {n: 0 for n in counters}
         # the lcai map query: the unoptimized chain over every submap so far
         config = system.observer.latest("hiermap/ugv1/query/map")
@@ -298,6 +299,18 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
                 ),
             ],
         }
+        # batch envelopes (schemas/batch.py): a bad one on every input key is rejected whole
+        # (`rejected.batch`); a well-formed one whose items are garbage loses each item (`decode`)
+        from schemas import batch
+
+        bad_env = b"HMB1" + (70).to_bytes(4, "little")  # count 70 > MAX_BATCH_COUNT
+        for suffix, cls in (("frame", m.Frame), ("label", m.Label), ("eigen/frame", m.EigenFrame),
+                            ("belief", m.Belief)):
+            bad[suffix].append((bad_env, batch.batch_encoding(codec.encoding_string(cls))))
+        bad["frame"].append(
+            (batch.pack([(future - 1, b"HMW1" + bytes(8)), (future, b"\x00" * 12)]),
+             batch.batch_encoding(enc[m.Frame]))
+        )
         for suffix, payloads in bad.items():
             for payload, encoding in payloads:
                 s.put(f"hiermap/ugv1/{suffix}", payload, encoding=encoding, congestion_control=BLOCK)
@@ -306,12 +319,16 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
 
         status = collect_status(s, "hiermap", 2.0)
         rejected = {k.split("/")[1]: sum(e["diag"].rejected.values()) for k, e in status.items() if e["diag"]}
-        assert rejected["segmentation"] >= 6  # every bad frame
-        assert rejected["eigenspace"] >= 6 + 2  # bad frames and bad labels
-        assert rejected["bayes"] >= 2 + 2 + 2  # bad labels, eigenframes, models
-        assert rejected["verify"] >= 6 + 2 + 2  # bad frames, labels, beliefs
-        assert rejected["recorder"] >= 10
-        assert rejected["ingest"] >= 2  # its credit-window input
+        assert rejected["segmentation"] >= 6 + 3  # every bad frame (+ the bad batch, its 2 items)
+        assert rejected["eigenspace"] >= 6 + 2 + 3 + 1  # bad frames and bad labels
+        assert rejected["bayes"] >= 2 + 2 + 2 + 2  # bad labels, eigenframes, models
+        assert rejected["verify"] >= 6 + 2 + 2 + 3 + 1 + 1  # bad frames, labels, beliefs
+        assert rejected["recorder"] >= 10 + 4
+        assert rejected["ingest"] >= 2 + 1  # its credit-window input
+        want = {"segmentation": 1, "eigenspace": 2, "bayes": 2, "verify": 3, "recorder": 4, "ingest": 1}
+        batches = {k.split("/")[1]: e["diag"].rejected.get("batch", 0)
+                   for k, e in status.items() if e["diag"]}
+        assert {n: batches[n] for n in want} == want
         assert all(e["alive"] for k, e in status.items() if k != "ugv1/uav")
     assert diff_outputs(ref, recorded_messages(str(out))) == []
 
