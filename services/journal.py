@@ -100,7 +100,7 @@ class Output:
         key: str,
         history_max: int,
         connected: threading.Event | None = None,
-        batching: bool = True,
+        batch_max: int = batch.MAX_BATCH_COUNT,
     ):
         self.key = key
         self.connected = connected  # cleared while the router is away (services/stage.py)
@@ -113,7 +113,7 @@ class Output:
         self._queryable = session.declare_queryable(key, self._on_query, complete=True)
         self.published = 0
         self.batches = 0  # batch samples sent (each holds 2..MAX_BATCH_COUNT messages)
-        self.batching = batching
+        self.batch_max = max(1, min(batch_max, batch.MAX_BATCH_COUNT))  # messages per batch sample
         self._staged: list[tuple[int, bytes, bytes]] = []  # prev, payload, attachment (see `stage`)
         self._staged_encoding = ""
         self._staged_bytes = 0
@@ -140,7 +140,7 @@ class Output:
         staged = self._staged
         if staged and (
             encoding != self._staged_encoding
-            or len(staged) >= batch.MAX_BATCH_COUNT
+            or len(staged) >= self.batch_max
             or self._staged_bytes + len(payload) + 12 > batch.MAX_BATCH_BYTES
         ):
             self.flush()
@@ -152,14 +152,15 @@ class Output:
         self._staged_bytes += len(payload) + 12
 
     def flush(self) -> None:
-        """Send what `stage` held: one plain sample for one message, else batch samples (at most
-        `MAX_BATCH_COUNT` messages / `MAX_BATCH_BYTES` each; a message too big for a batch goes plain)."""
+        """Send what `stage` held: one plain sample for one message, else one batch sample (`stage`
+        flushes before `batch_max` messages or `MAX_BATCH_BYTES` are exceeded; a message too big for a
+        batch goes plain)."""
         staged = self._staged
         if not staged:
             return
         items, self._staged = staged, []
         encoding = self._staged_encoding
-        benc = batch.batch_encoding(encoding) if self.batching else None
+        benc = batch.batch_encoding(encoding)
         if len(items) == 1 or benc is None or self._staged_bytes > batch.MAX_BATCH_BYTES:
             for _prev, payload, attachment in items:
                 self._send(payload, encoding, attachment, 1)

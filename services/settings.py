@@ -40,10 +40,12 @@ class ServiceSettings(BaseSettings):
         "batch (default: 0.02 s for recorder and lcai, off the frame path; 0 elsewhere).",
     )
 
-    batching: bool = Field(
-        True,
-        description="Publish the outputs of several seqs processed in one go as one batch sample "
-        "(schemas/batch.py; a single message always travels plain). False: one sample per message.",
+    batch_max: int = Field(
+        64,
+        ge=1,
+        le=64,
+        description="Publish the outputs of up to this many seqs processed in one go as one batch "
+        "sample per key (schemas/batch.py; a single message always travels plain); 1: no batches.",
     )
 
     @field_validator("prefix", "vehicle")

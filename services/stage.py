@@ -182,10 +182,10 @@ class StageRuntime:
             )
             self._diag_q = session.declare_queryable(self.keys.diag, self._on_diag_query)
             for stream, key in self.logic.outputs().items():
-                self.outputs[stream] = Output(session, key, s.history_max, self.connected, s.batching)
+                self.outputs[stream] = Output(session, key, s.history_max, self.connected, s.batch_max)
             if any(spec.joined for spec in self._inputs.values()):
                 self.skip_output = Output(
-                    session, self.keys.skip(self.logic.name), s.history_max, self.connected, s.batching
+                    session, self.keys.skip(self.logic.name), s.history_max, self.connected, s.batch_max
                 )
                 self.outputs["skip"] = self.skip_output
             self.inbox = Inbox(session, s.queue_size, self.stop, on_bad_batch=self._bad_batch)
