@@ -40,6 +40,14 @@ class ServiceSettings(BaseSettings):
         "batch (default: 0.02 s for recorder and lcai, off the frame path; 0 elsewhere).",
     )
 
+    batch_max: int = Field(
+        64,
+        ge=1,
+        le=64,
+        description="Publish the outputs of up to this many seqs processed in one go as one batch "
+        "sample per key (schemas/batch.py; a single message always travels plain); 1: no batches.",
+    )
+
     @field_validator("prefix", "vehicle")
     @classmethod
     def _chunk(cls, value: str) -> str:

@@ -102,6 +102,15 @@ def test_rate_max_equals_offline_and_serves_late_joiners(tmp_path, offline_refer
         assert verify["processed"] == verify["published_verification"] == limit
         assert verify["verified"] == sum(v.node_id >= 0 for v in ref["verify"]) > 0
         assert status["ugv1/ingest"]["counters"]["done"] == 1
+        # at --rate max the ingest sends its window in batches and the stages drain several seqs at
+        # once (schemas/batch.py): batches went through every hop, and no chain had to be repaired
+        # from history (a batch that lost or reordered a message would break a chain: repairs > 0)
+        counters = {name: status[f"ugv1/{name}"]["counters"] for name in (*PIPELINE, "ingest")}
+        assert counters["ingest"].get("batches_frame", 0) > 0
+        assert counters["segmentation"].get("batches_label", 0) > 0
+        hot = ("segmentation", "eigenspace", "bayes")
+        assert all(counters[n].get("batches_received", 0) > 0 for n in hot)
+        assert {n: c.get("repairs", 0) for n, c in counters.items()} == {n: 0 for n in counters}
         # the lcai map query: the unoptimized chain over every submap so far
         config = system.observer.latest("hiermap/ugv1/query/map")
         n_submaps = ref["label"][-1].submap_id + 1
@@ -290,6 +299,18 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
                 ),
             ],
         }
+        # batch envelopes (schemas/batch.py): a bad one on every input key is rejected whole
+        # (`rejected.batch`); a well-formed one whose items are garbage loses each item (`decode`)
+        from schemas import batch
+
+        bad_env = b"HMB1" + (70).to_bytes(4, "little")  # count 70 > MAX_BATCH_COUNT
+        for suffix, cls in (("frame", m.Frame), ("label", m.Label), ("eigen/frame", m.EigenFrame),
+                            ("belief", m.Belief)):
+            bad[suffix].append((bad_env, batch.batch_encoding(codec.encoding_string(cls))))
+        bad["frame"].append(
+            (batch.pack([(future - 1, b"HMW1" + bytes(8)), (future, b"\x00" * 12)]),
+             batch.batch_encoding(enc[m.Frame]))
+        )
         for suffix, payloads in bad.items():
             for payload, encoding in payloads:
                 s.put(f"hiermap/ugv1/{suffix}", payload, encoding=encoding, congestion_control=BLOCK)
@@ -298,12 +319,16 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
 
         status = collect_status(s, "hiermap", 2.0)
         rejected = {k.split("/")[1]: sum(e["diag"].rejected.values()) for k, e in status.items() if e["diag"]}
-        assert rejected["segmentation"] >= 6  # every bad frame
-        assert rejected["eigenspace"] >= 6 + 2  # bad frames and bad labels
-        assert rejected["bayes"] >= 2 + 2 + 2  # bad labels, eigenframes, models
-        assert rejected["verify"] >= 6 + 2 + 2  # bad frames, labels, beliefs
-        assert rejected["recorder"] >= 10
-        assert rejected["ingest"] >= 2  # its credit-window input
+        assert rejected["segmentation"] >= 6 + 3  # every bad frame (+ the bad batch, its 2 items)
+        assert rejected["eigenspace"] >= 6 + 2 + 3 + 1  # bad frames and bad labels
+        assert rejected["bayes"] >= 2 + 2 + 2 + 2  # bad labels, eigenframes, models
+        assert rejected["verify"] >= 6 + 2 + 2 + 3 + 1 + 1  # bad frames, labels, beliefs
+        assert rejected["recorder"] >= 10 + 4
+        assert rejected["ingest"] >= 2 + 1  # its credit-window input
+        want = {"segmentation": 1, "eigenspace": 2, "bayes": 2, "verify": 3, "recorder": 4, "ingest": 1}
+        batches = {k.split("/")[1]: e["diag"].rejected.get("batch", 0)
+                   for k, e in status.items() if e["diag"]}
+        assert {n: batches[n] for n in want} == want
         assert all(e["alive"] for k, e in status.items() if k != "ugv1/uav")
     assert diff_outputs(ref, recorded_messages(str(out))) == []
 
@@ -375,6 +400,7 @@ def test_one_stage_against_the_router_fixture_scripted_frames(zenoh_router) -> N
     from schemas import codec
     from schemas import messages as m
     from schemas.recording import read_frames
+    from services.inbox import sample_items
     from services.session import open_session, zenoh_config
 
     frames = list(read_frames(REC))[:40]
@@ -391,9 +417,10 @@ def test_one_stage_against_the_router_fixture_scripted_frames(zenoh_router) -> N
             got: list = []
             cond = threading.Condition()
 
-            def on_label(sample: zenoh.Sample) -> None:
+            def on_label(sample: zenoh.Sample) -> None:  # a batch of labels when several were ready
+                labels = [codec.decode(p, m.Label) for p, _enc, _prev in sample_items(sample)]
                 with cond:
-                    got.append(codec.decode(sample.payload.to_bytes(), m.Label))
+                    got.extend(labels)
                     cond.notify_all()
 
             sub = s.declare_subscriber("hiermap/ugv1/label", on_label)
