@@ -755,3 +755,97 @@ def test_odom_window_is_the_travel_stretch_around_a_frame_outside_the_exclusion(
     idx, _ = s.odom_window(40, 3.0, 21.0)  # frames farther than max_travel_m are excluded
     assert idx.tolist() == list(range(34, 43))
     np.testing.assert_allclose(s.odom_of(7), [3.5, 0.0, 0.07])
+
+
+# ---- multi-scan context check (hiermap.verify.context) --------------------------------------------
+def _context_worlds() -> tuple[np.ndarray, np.ndarray]:
+    """(stored world, alias world): a seeded 40 x 14 m room with boxes, and the same room with one more
+    box at x 15.5-18.5, y 8.3-10 — behind a sensor at x = 20 on the line y = 7 looking +x (a 180°
+    scan from there cannot see it), in view of the frames 1-6 m before it."""
+    rng = np.random.default_rng(11)
+    w, h = 40.0, 14.0
+    segs = [(0, 0, w, 0), (w, 0, w, h), (w, h, 0, h), (0, h, 0, 0)]
+    for _ in range(14):
+        cx, cy = rng.uniform(2, w - 2), rng.choice([rng.uniform(1.5, 4.5), rng.uniform(10.0, 12.5)])
+        sx, sy = rng.uniform(0.3, 1.2, 2)
+        segs += [(cx - sx, cy - sy, cx + sx, cy - sy), (cx + sx, cy - sy, cx + sx, cy + sy),
+                 (cx + sx, cy + sy, cx - sx, cy + sy), (cx - sx, cy + sy, cx - sx, cy - sy)]
+    stored = np.asarray(segs, np.float64)
+    box = [(15.5, 8.3, 18.5, 8.3), (18.5, 8.3, 18.5, 10.0), (18.5, 10.0, 15.5, 10.0), (15.5, 10.0, 15.5, 8.3)]
+    return stored, np.concatenate([stored, np.asarray(box, np.float64)])
+
+
+def _context_claim(world: np.ndarray, cfg: VerifyConfig) -> object:
+    """Stored pass along y = 7 (x 4 → 30, 0.5 m apart, 6 frames a node) in the stored world, then a second
+    pass (travel 60 m on) in `world` from x 14 to x 20; the frame at x 20 claims the node of the stored
+    frame there (12 m of the first pass: node 5)."""
+    stored, _ = _context_worlds()
+    v = Verifier(cfg)
+    _straight_pass(v, stored, 53, 6)
+    for k, x in enumerate(np.arange(14.0, 20.0, 0.5)):
+        pose = np.array([x, 7.0, 0.0])
+        v.step(_frame(200 + k, world, pose), _olabel(200 + k, 30, 60.0 + 0.5 * k, pose), _belief(200 + k))
+    q = np.array([20.0, 7.0, 0.0])
+    return v.step(_frame(300, world, q), _olabel(300, 30, 63.0, q), _belief(300, node=5))
+
+
+def test_a_context_alias_that_a_single_scan_cannot_reject_is_rejected() -> None:
+    """The claim at x = 20 sees the same scan in both worlds (identical single-scan registration and
+    confidence with the context check off); in the alias world the frames before it saw a box where
+    the stored pass's beams went through, so the context check cuts that claim's confidence and leaves
+    the true one's."""
+    stored, alias = _context_worlds()
+    q = np.array([20.0, 7.0, 0.0])
+    assert np.array_equal(_frame(0, stored, q).ranges_m, _frame(0, alias, q).ranges_m)  # one scan: no tell
+    base = dict(global_frames=0, candidates="map", propagate_frames=0)
+    out = {(w, on): _context_claim(world, VerifyConfig(**base, context_check=on))
+           for w, world in (("true", stored), ("alias", alias)) for on in (False, True)}
+    assert out["true", False].confidence == out["alias", False].confidence > 0.5  # the single scan can't tell
+    assert out["true", True].confidence > 0.9 * out["true", False].confidence
+    assert out["alias", True].confidence < 0.5 * out["alias", False].confidence
+    assert out["alias", True].node_id == out["alias", False].node_id  # the check lowers, never renames
+
+
+def test_context_check_measures_the_violation_and_needs_a_context() -> None:
+    """context_check on the alias claim: violation ratio > 0 and factor (1 − v)^power; with a context of
+    the matched frame alone (a store of one frame) there is no evidence: factor 1."""
+    from hiermap.lcai.poses import relative as relative_poses
+    from hiermap.verify.context import context_check
+    from hiermap.verify.store import points
+
+    stored, alias = _context_worlds()
+    cfg = VerifyConfig(global_frames=0, candidates="map", propagate_frames=0)
+    v = Verifier(cfg)
+    poses = _straight_pass(v, stored, 53, 6)
+    for k, x in enumerate(np.arange(14.0, 20.0, 0.5)):
+        pose = np.array([x, 7.0, 0.0])
+        v.step(_frame(200 + k, alias, pose), _olabel(200 + k, 30, 60.0 + 0.5 * k, pose), _belief(200 + k))
+    q = np.array([20.0, 7.0, 0.0])
+    cur = points(_frame(300, alias, q), cfg.max_stored_points, cfg.max_point_range_m)
+    chain = v._chain_pose(cur, q)
+    np.testing.assert_allclose(chain[2], 0.0, atol=0.02)  # the scan-matched chain follows the true path
+    j = 32  # the stored frame at x = 20
+    T = relative_poses(poses[j], q[None])[0]
+    f, viol, _ = context_check(v.store, j, T, cur, chain, 63.0, 53.0, cfg)
+    assert viol > 0.03 and f == pytest.approx((1 - viol) ** cfg.context_power)
+    one = Verifier(cfg)
+    one.step(_frame(0, stored, poses[j]), _olabel(0, 0, 0.0, poses[j]), _belief(0))
+    assert context_check(one.store, 0, T, cur, q, 63.0, 53.0, cfg)[0] == 1.0
+
+
+def test_chain_step_corrects_a_drifted_odometric_step_and_falls_back_when_unsure() -> None:
+    """Two scans 0.5 m apart: the odometric step off by 0.2 m and 0.08 rad is scan-matched back to the
+    true one; too few points: the odometric step is kept."""
+    from hiermap.lcai.poses import relative as relative_poses
+    from hiermap.verify.context import chain_step
+    from hiermap.verify.register import normals
+    from hiermap.verify.store import points
+
+    segs = _world(1)
+    a, b = POSE_A, POSE_A + np.array([0.45, 0.2, 0.05])
+    pa, pb = points(_frame(0, segs, a), 180, 40.0), points(_frame(1, segs, b), 180, 40.0)
+    true = relative_poses(a, b[None])[0]
+    odo = true + np.array([0.2, -0.1, 0.08])
+    got = chain_step(pa, normals(pa)[0], pb, odo, VerifyConfig())
+    np.testing.assert_allclose(got, true, atol=0.03)
+    assert np.array_equal(chain_step(pa, normals(pa)[0], pb[:5], odo, VerifyConfig()), odo)

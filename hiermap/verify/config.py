@@ -137,3 +137,39 @@ class VerifyConfig(BaseModel):
                                      "registration that puts the current sensor farther than "
                                      "nearest_radius_m or nearest_heading_rad from every stored frame of "
                                      "that stretch says it is not at a stored place; 0: off")
+    context_check: bool = Field(True, description="multi-scan context check (hiermap.verify.context; "
+                                "ours, not in the thesis): the registered claim's confidence × (1 − v)^"
+                                "context_power · q^context_ratio_power, v / q the free-space violation and "
+                                "inlier ratio of the current context (the last context_m of travel) "
+                                "registered to the stored context around the matched frame; False: off")
+    context_m: float = Field(5.0, gt=0, description="travel of each context: the current scan's last "
+                             "context_m, the matched frame's ± context_m on its own pass")
+    context_step_m: float = Field(1.0, gt=0, description="context frames: one per this much travel")
+    context_frame_points: int = Field(45, ge=3, description="points of each current-context frame "
+                                      "(even stride)")
+    context_source_points: int = Field(100, ge=10, description="points of the whole current context "
+                                       "registered (even stride)")
+    context_target_points: int = Field(500, ge=10, description="points of the stored context registered "
+                                       "to (even stride)")
+    context_iter: int = Field(0, ge=0, description="point-to-plane ICP iterations of the context "
+                              "registration, started at the claim's pose")
+    context_inlier_m: float = Field(0.25, gt=0, description="inlier distance of the context registration")
+    context_power: float = Field(8.0, ge=0, description="confidence × (1 − context free-space violation "
+                                 "ratio)^this")
+    context_vote_frac: float = Field(0.34, ge=0, le=1, description="a context point violates free space "
+                                     "when at least this fraction of the stored-context frames that see its "
+                                     "bearing (and at least one) saw through it; 0: any one frame")
+    context_self_norm: bool = Field(True, description="subtract the stored context's own violation "
+                                    "ratio (its frames against each other: chain error, moving things) "
+                                    "from the current context's")
+    context_ratio_power: float = Field(0.0, ge=0, description="confidence × (context inlier ratio)^this")
+    context_min_conf: float = Field(0.0, ge=0, description="only registrations with a verified "
+                                    "confidence at least this get the context check (cost)")
+    context_chain_iter: int = Field(10, ge=0, description="ICP iterations registering each frame to the "
+                                    "previous one (the local chain the contexts are placed by); 0: "
+                                    "dead reckoning alone")
+    context_chain_starts_rad: tuple[float, ...] = Field(
+        (0.0, -0.3, 0.3), min_length=1, description="rotations (offsets from the odometric step) the chain "
+        "ICP starts from; the run with most inliers wins")
+    context_chain_points: int = Field(90, ge=10, description="points of the current scan the chain ICP "
+                                      "aligns (even stride)")

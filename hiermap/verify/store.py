@@ -51,6 +51,7 @@ class ScanStore:
         self._desc_sq = np.zeros(64, np.float32)  # |desc|² per stored frame (global search)
         self._travel = np.zeros(64, np.float64)
         self._odom = np.zeros((64, 3), np.float64)  # dead-reckoned (x_m, y_m, theta_rad) per frame
+        self._chain = np.zeros((64, 3), np.float64)  # local-chain pose per frame (hiermap.verify.context)
         self._pts: list[np.ndarray] = []
         self._nrm: list[np.ndarray] = []
         self._node_frames: dict[int, list[int]] = {}
@@ -62,20 +63,24 @@ class ScanStore:
 
     def add(self, seq: int, node_id: int, travelled_m: float, desc: np.ndarray, pts: np.ndarray,
             profile: np.ndarray | None = None, odom_heading_rad: float = 0.0,
-            odom_xy_m: tuple[float, float] = (0.0, 0.0)) -> None:
+            odom_xy_m: tuple[float, float] = (0.0, 0.0), chain_pose: np.ndarray | None = None) -> None:
         """Append one frame (desc: (descriptor_size,), pts: (m, 2) metres, profile: (n_bins,) float16
         polar profile of `hiermap.verify.freespace`, or None: not kept; odom_heading_rad / odom_xy_m:
-        the frame's dead-reckoned pose, `Label.odom_pose`). Frames are added in travel order."""
+        the frame's dead-reckoned pose, `Label.odom_pose`; chain_pose (3,): its pose in the local
+        scan-matched chain of `hiermap.verify.context`, None: the dead-reckoned pose). Frames are added
+        in travel order."""
         i = len(self.seqs)
         if i == len(self._desc):
             self._desc = np.concatenate([self._desc, np.zeros_like(self._desc)])
             self._desc_sq = np.concatenate([self._desc_sq, np.zeros_like(self._desc_sq)])
             self._travel = np.concatenate([self._travel, np.zeros_like(self._travel)])
             self._odom = np.concatenate([self._odom, np.zeros_like(self._odom)])
+            self._chain = np.concatenate([self._chain, np.zeros_like(self._chain)])
         self._desc[i] = desc
         self._desc_sq[i] = float(np.dot(self._desc[i], self._desc[i]))
         self._travel[i] = float(travelled_m)
         self._odom[i] = (float(odom_xy_m[0]), float(odom_xy_m[1]), float(odom_heading_rad))
+        self._chain[i] = self._odom[i] if chain_pose is None else np.asarray(chain_pose, np.float64)
         self._pts.append(np.asarray(pts, np.float32))
         self._nrm.append(normals(np.asarray(pts, np.float64))[0].astype(np.float32))
         self.seqs.append(int(seq))
@@ -126,6 +131,14 @@ class ScanStore:
         hi = int(np.searchsorted(t, min(t[i] + chain_m, max_travel_m), side="right"))
         idx = np.arange(lo, max(lo, hi), dtype=np.int64)
         return idx, self._odom[idx]
+
+    def travel_array(self) -> np.ndarray:
+        """(n,) odometric travel of every stored frame, metres (non-decreasing; a view)."""
+        return self._travel[: len(self.seqs)]
+
+    def chain_of(self, i: int) -> np.ndarray:
+        """(3,) local-chain pose (x_m, y_m, theta_rad) of stored frame i (`hiermap.verify.context`)."""
+        return self._chain[i].copy()
 
     def node_of(self, i: int) -> int:
         """Node id of stored frame i."""

@@ -41,10 +41,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from hiermap.lcai.poses import wrap_angle
+from hiermap.lcai.poses import compose_one, relative, wrap_angle
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
+from hiermap.verify.context import chain_step, context_check
 from hiermap.verify.freespace import erode, freespace_scored, polar_profile
 from hiermap.verify.nearest import nearest_in_chain
 from hiermap.verify.propagate import Anchor, predicted_starts, propagated_candidates
@@ -67,6 +68,8 @@ class Verifier:
         self._prev: Anchor | None = None  # the last confident match, propagated (hiermap.verify.propagate)
         self._n_steps = 0
         self._reg_conf = 0.0  # verified confidence of this frame's match before the box factor
+        self._cur_chain = np.zeros(3)  # the current frame's local-chain pose (hiermap.verify.context)
+        self._max_travel_m = 0.0  # stored frames beyond this travel are inside the exclusion window
 
     def _check(self, frame: Frame, label: Label, belief: Belief) -> None:
         seq = int(frame.seq)
@@ -96,6 +99,8 @@ class Verifier:
         claim = bool(belief.relocalized and belief.node_id >= 0)
         odom = np.asarray(label.odom_pose, np.float64)
         self._cur_pose, self._cur_travel_m = odom, float(label.travelled_m)
+        self._max_travel_m = max_travel_m
+        self._cur_chain = self._chain_pose(pts, odom)
         self._reg_conf = 0.0
         if claim or cfg.global_frames > 0 or self._prev is not None:
             ver = self._verify(belief, claim, max_travel_m, desc, pts)
@@ -107,11 +112,23 @@ class Verifier:
         elif self._prev is not None and self._n_steps - self._prev.step >= cfg.propagate_gap:
             self._prev = None
         self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts, prof, float(odom[2]),
-                       (float(odom[0]), float(odom[1])))
+                       (float(odom[0]), float(odom[1])), self._cur_chain)
         self._node_submap.setdefault(int(label.node_id), int(label.submap_id))
         return ver
 
     # -- internals -------------------------------------------------------------------------------------
+    def _chain_pose(self, pts: np.ndarray, odom: np.ndarray) -> np.ndarray:
+        """(3,) local-chain pose of the current frame: the previous stored frame's ∘ the scan-matched
+        step (`context.chain_step`); the dead-reckoned pose when the context check is off or on the
+        first frame."""
+        n = len(self.store)
+        if not self.cfg.context_check or n == 0:
+            return np.asarray(odom, np.float64).copy()
+        last = n - 1
+        rel = chain_step(self.store.points_of(last), self.store.normals_of(last), pts,
+                         relative(self.store.odom_of(last), odom), self.cfg)
+        return compose_one(self.store.chain_of(last), rel)
+
     def _candidates(self, belief: Belief) -> list[tuple[int, float]]:
         """(node id, filter posterior) of the nodes to verify, the MAP node first."""
         out = [(int(belief.node_id), float(belief.prob))]
@@ -236,11 +253,12 @@ class Verifier:
     def _pick(self, regs: list[Registration], idx: list[int], owner: list[tuple[int, float]],
               pts: np.ndarray, belief: Belief) -> tuple[Registration | None, float]:
         """The registration with the highest verified confidence (first wins ties), its score times the
-        free-space factor when on, and that confidence."""
+        free-space, heading and context factors when on, and that confidence. The context check
+        (`context.context_check`, factor <= 1) runs lazily, best confidence first, and only on the
+        registrations that could still win: the same pick as checking all of them."""
         cfg = self.cfg
-        best: Registration | None = None
-        best_conf = -1.0
         cur_er = erode(self._cur_profile) if self._cur_profile is not None else None
+        scored: list[tuple[float, float]] = []  # (score, confidence) before the context factor
         for reg in regs:
             i = idx[reg.index]
             score = reg.score if cur_er is None else freespace_scored(
@@ -253,8 +271,18 @@ class Verifier:
                 conf *= owner[reg.index][1]
             elif cfg.confidence == "score_x_conf":
                 conf *= float(belief.confidence)
-            if conf > best_conf:
-                best, best_conf = replace(reg, score=float(score)), conf
+            scored.append((score, conf))
+        best, best_k, best_conf = None, -1, -1.0
+        for k in sorted(range(len(regs)), key=lambda k: -scored[k][1]):  # stable: first wins ties
+            score, conf = scored[k]
+            if conf < best_conf or (conf == best_conf and k > best_k):
+                continue  # cannot win: the context factor only lowers it
+            f = 1.0
+            if cfg.context_check and conf > 0 and conf >= cfg.context_min_conf:
+                f = context_check(self.store, idx[regs[k].index], regs[k].pose, pts, self._cur_chain,
+                                  self._cur_travel_m, self._max_travel_m, cfg)[0]
+            if conf * f > best_conf or (conf * f == best_conf and k < best_k):
+                best, best_k, best_conf = replace(regs[k], score=float(score * f)), k, conf * f
         return best, float(best_conf)
 
 

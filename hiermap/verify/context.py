@@ -1,0 +1,165 @@
+"""Multi-scan context check of a verified registration (`hiermap.verify`; our addition, not in the thesis).
+
+A single 180° scan of an office door or a corridor crossing registers to another one like it 20–30 m
+away (Intel: runs of aliases seen at ~90°, inlier ratio 0.9, RMS 3 cm). Ten metres of surroundings
+rarely alias. So a claim "the current sensor is at T in stored frame j's frame" is checked once
+more with a *context* of each side:
+
+* **the local chain** (`chain_step`): each frame is registered to the previous stored frame (ICP
+  started at the odometric step, `context_chain_iter` iterations; the odometric step when the ICP is
+  not trusted: inlier ratio below 0.5 or more than 0.5 m / 0.3 rad from odometry), so a few metres of
+  consecutive scans line up. Dead reckoning alone is not enough: on Intel its per-step heading
+  error is 0.04 rad (median; 0.09 at p90), which smears a 10 m wall by 0.5–1 m over five frames;
+* **the current context**: the current scan and the stored frames of the last `context_m` of
+  travel (causal), **the stored context**: the stored frames within `context_m` of travel of j on
+  its own pass (outside the exclusion window), each thinned to one frame per `context_step_m` of
+  travel and placed by the chain;
+* the current context, mapped into j's frame by T, is registered to the stored context
+  (point-to-plane ICP, `context_iter` iterations from T, thinned clouds), and the check counts the
+  current-context points that land where a stored-context frame's beams saw through (the
+  free-space test of `hiermap.verify.freespace`, against every stored-context frame, a point counts
+  once): violation ratio v, context inlier ratio q (points within `context_inlier_m`);
+  factor (1 − v)^`context_power` · q^`context_ratio_power`.
+
+A 90° alias that fits one scan puts the walls seen along the way into the free space of the other
+pass; a true match's context lines up (Intel top 450 claims: v median 0.06 for true, 0.42 for false
+claims with the chain; 0.35 / 0.39 with dead reckoning alone — docs/method-impl.md §5, step 8).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hiermap.lcai.poses import compose, inverse, relative, transform_points, wrap_angle
+from hiermap.verify.batch_icp import icp_batch
+from hiermap.verify.config import VerifyConfig
+from hiermap.verify.freespace import _bin
+from hiermap.verify.store import ScanStore
+
+CHAIN_MIN_RATIO = 0.5  # a chain ICP with fewer inliers falls back to the odometric step
+CHAIN_MAX_DEV_M = 1.0  # ... or one that moved farther than this from it
+CHAIN_MAX_DEV_RAD = 0.6
+
+
+def chain_step(prev_pts: np.ndarray, prev_normals: np.ndarray, cur_pts: np.ndarray, odom_step: np.ndarray,
+               cfg: VerifyConfig) -> np.ndarray:
+    """(3,) pose of the current sensor in the previous frame's sensor frame (x_m, y_m, theta_rad): the
+    odometric step odom_step (3,) refined by point-to-plane ICP of cur_pts (m, 2) onto prev_pts (k, 2)
+    (unit normals prev_normals (k, 2)), or odom_step itself when the ICP is not trusted."""
+    odom_step = np.asarray(odom_step, np.float64)
+    if len(cur_pts) < 10 or len(prev_pts) < 10 or cfg.context_chain_iter <= 0:
+        return odom_step
+    src = _even(np.asarray(cur_pts, np.float64), cfg.context_chain_points)
+    starts = np.tile(odom_step, (len(cfg.context_chain_starts_rad), 1))
+    starts[:, 2] += np.asarray(cfg.context_chain_starts_rad, np.float64)
+    k = len(starts)
+    tgt = np.broadcast_to(np.asarray(prev_pts, np.float64), (k, *np.shape(prev_pts)))
+    nrm = np.broadcast_to(np.asarray(prev_normals, np.float64), (k, *np.shape(prev_normals)))
+    p, ratio, rms = icp_batch(src, tgt, starts, cfg.context_chain_iter, 0.5, 0.1, nrm)
+    b = int(np.lexsort((rms, -ratio))[0])  # most inliers, then lowest RMS, then the first start
+    dev_m = float(np.hypot(*(p[b, :2] - odom_step[:2])))
+    dev_rad = abs(float(wrap_angle(p[b, 2] - odom_step[2])))
+    if ratio[b] < CHAIN_MIN_RATIO or dev_m > CHAIN_MAX_DEV_M or dev_rad > CHAIN_MAX_DEV_RAD:
+        return odom_step
+    return p[b]
+
+
+def _even(a: np.ndarray, n: int) -> np.ndarray:
+    """At most n rows of a at an even stride (all when len(a) <= n)."""
+    if len(a) <= n:
+        return a
+    return a[np.round(np.linspace(0.0, len(a) - 1, n)).astype(np.int64)]
+
+
+def _sampled(store: ScanStore, lo_m: float, hi_m: float, step_m: float) -> list[int]:
+    """Stored indices with travel in [lo_m, hi_m], one per step_m of travel (the first of each)."""
+    t = np.asarray(store.travel_array())
+    a, b = int(np.searchsorted(t, lo_m, "left")), int(np.searchsorted(t, hi_m, "right"))
+    out: list[int] = []
+    last = -np.inf
+    for k in range(a, b):
+        if t[k] - last >= step_m - 1e-9:
+            out.append(k)
+            last = t[k]
+    return out
+
+
+def _erode_rows(p: np.ndarray) -> np.ndarray:
+    """`freespace.erode` of every row of p (S, bins) at once."""
+    q = np.where(p > 0, p, np.inf)
+    m = np.minimum(np.minimum(q, np.roll(q, 1, axis=1)), np.roll(q, -1, axis=1))
+    return np.where(np.isfinite(m), m, 0.0)
+
+
+def _placed(pts: list[np.ndarray], poses: np.ndarray) -> np.ndarray:
+    """(sum k_i, 2): every frame's points pts[i] (k_i, 2) moved by its pose poses[i] (3,) (one call)."""
+    owner = np.repeat(np.arange(len(pts)), [len(p) for p in pts])
+    return transform_points(poses[owner], np.concatenate(pts)[:, None, :])[:, 0, :]
+
+
+def context_check(store: ScanStore, j: int, T_j: np.ndarray, cur_pts: np.ndarray, cur_chain: np.ndarray,
+                  cur_travel_m: float, max_travel_m: float, cfg: VerifyConfig) -> tuple[float, float, float]:
+    """(factor, violation ratio v, context inlier ratio q) of the claim "the current sensor is at T_j
+    (3,) in stored frame j's frame". cur_pts (m, 2) metres: the current scan (not stored yet);
+    cur_chain (3,): its local-chain pose (`chain_step` composed); the current context is the stored
+    frames within cfg.context_m of travel before cur_travel_m, the stored context those within
+    cfg.context_m of j's travel and at most max_travel_m. Factor 1 (no evidence) when either context
+    has no other frame than the matched pair."""
+    T_j = np.asarray(T_j, np.float64)
+    step = cfg.context_step_m
+    cur_ks = [k for k in _sampled(store, cur_travel_m - cfg.context_m, cur_travel_m, step)]
+    tj = store.travelled_m[j]
+    st_ks = _sampled(store, tj - cfg.context_m, min(tj + cfg.context_m, max_travel_m), step)
+    if j not in st_ks:
+        st_ks = sorted([*st_ks, j])
+    if not cur_ks or len(st_ks) < 2:
+        return 1.0, 0.0, 1.0
+    fpts = cfg.context_frame_points
+
+    def near(p: np.ndarray) -> np.ndarray:  # a frame's points, thinned
+        return _even(np.asarray(p, np.float64), fpts)
+
+    # current context in j's frame: T_j ∘ (chain_cur ⊖ chain_k) for every current-context frame k
+    cur_rel = compose(T_j[None], relative(cur_chain, np.stack([store.chain_of(k) for k in cur_ks])))
+    src_all = _even(np.concatenate([transform_points(T_j, near(cur_pts)),
+                                    _placed([near(store.points_of(k)) for k in cur_ks], cur_rel)]),
+                    cfg.context_source_points)
+    rel_st = relative(store.chain_of(j), np.stack([store.chain_of(k) for k in st_ks]))  # (S, 3) in j
+    if len(src_all) < 10:
+        return 1.0, 0.0, 1.0
+    moved, q_in = src_all, 1.0
+    if cfg.context_iter > 0 or cfg.context_ratio_power > 0:  # register the two contexts (ICP from T_j)
+        tgt = _placed([store.points_of(k) for k in st_ks], rel_st)
+        nrm = _placed([store.normals_of(k) for k in st_ks], rel_st * np.array([0.0, 0.0, 1.0]))
+        sel = _even(np.arange(len(tgt)), cfg.context_target_points)
+        p1, ratio, _ = icp_batch(src_all, tgt[sel][None], np.zeros((1, 3)), cfg.context_iter,
+                                 cfg.max_corr_m, cfg.context_inlier_m, nrm[sel][None])
+        moved, q_in = transform_points(p1[0], src_all), float(ratio[0])
+    profs = [(b, store.profile_of(k)) for b, k in enumerate(st_ks)]
+    profs = [(b, pr) for b, pr in profs if pr is not None]
+    v = 0.0
+    if profs:
+        er = _erode_rows(np.stack([pr for _, pr in profs]).astype(np.float64))  # (S, bins)
+        inv = inverse(rel_st[[b for b, _ in profs]])  # (S, 3): j's frame in each stored frame
+        v = _violation(moved, er, inv, cfg)
+        if cfg.context_self_norm:  # the stored context's own disagreement (its chain, moving things)
+            own = _even(_placed([near(store.points_of(k)) for k in st_ks], rel_st), cfg.context_source_points)
+            v_self = _violation(own, er, inv, cfg)
+            v = max(0.0, v - v_self)
+    factor = (1.0 - v) ** cfg.context_power * q_in ** cfg.context_ratio_power
+    return float(factor), v, q_in
+
+
+def _violation(pts: np.ndarray, eroded: np.ndarray, inv: np.ndarray, cfg: VerifyConfig) -> float:
+    """Fraction of pts (m, 2) (in j's frame) that lie in the observed free space of the stored frames
+    (eroded profiles (S, bins); inv (S, 3): j's frame in each one's), among those some frame sees: a
+    point violates when at least cfg.context_vote_frac of the frames that see its bearing (and at least
+    one) saw past it by more than the margin; 0 with fewer than 10 seen points."""
+    q = transform_points(inv, pts[None])  # (S, m, 2)
+    free = np.take_along_axis(eroded, _bin(np.arctan2(q[..., 1], q[..., 0]), eroded.shape[1]), axis=1)
+    kn = free > 0
+    known = kn.any(axis=0)
+    rng = np.hypot(q[..., 0], q[..., 1])
+    votes = (kn & (rng < free - cfg.freespace_margin_m)).sum(axis=0)
+    viol = (votes >= 1) & (votes >= cfg.context_vote_frac * kn.sum(axis=0))
+    return float(viol.sum() / known.sum()) if known.sum() >= 10 else 0.0
