@@ -1,29 +1,33 @@
 """Multi-scan context check of a verified registration (`hiermap.verify`; our addition, not in the thesis).
 
 A single 180° scan of an office door or a corridor crossing registers to another one like it 20–30 m
-away (Intel: runs of aliases seen at ~90°, inlier ratio 0.9, RMS 3 cm). Ten metres of surroundings
-rarely alias. So a claim "the current sensor is at T in stored frame j's frame" is checked once
-more with a *context* of each side:
+away (Intel: runs of aliases seen at ~90°, inlier ratio 0.9, RMS 3 cm). Several metres of
+surroundings alias far less. So a claim "the current sensor is at T in stored frame j's frame" is
+checked once more with a *context* on each side (docs/method-impl.md §5, step 8):
 
-* **the local chain** (`chain_step`): each frame is registered to the previous stored frame (ICP
-  started at the odometric step, `context_chain_iter` iterations; the odometric step when the ICP is
-  not trusted: inlier ratio below 0.5 or more than 0.5 m / 0.3 rad from odometry), so a few metres of
-  consecutive scans line up. Dead reckoning alone is not enough: on Intel its per-step heading
-  error is 0.04 rad (median; 0.09 at p90), which smears a 10 m wall by 0.5–1 m over five frames;
+* **the local chain** (`chain_step`): each frame is registered to the previous stored frame by
+  point-to-plane ICP started at the odometric step turned by each of `context_chain_starts_rad`
+  (0, ±0.3 rad; `context_chain_iter` iterations, one batch), the run with most inliers wins; the
+  odometric step is kept when that run has fewer than 50 % inliers or moved more than 1 m / 0.6 rad
+  from it. Dead reckoning alone is not enough: over 5 m of travel its heading error is 0.24 rad on
+  Intel (median; the chain's 0.03), which smears a 10 m wall by metres;
 * **the current context**: the current scan and the stored frames of the last `context_m` of
-  travel (causal), **the stored context**: the stored frames within `context_m` of travel of j on
-  its own pass (outside the exclusion window), each thinned to one frame per `context_step_m` of
-  travel and placed by the chain;
-* the current context, mapped into j's frame by T, is registered to the stored context
-  (point-to-plane ICP, `context_iter` iterations from T, thinned clouds), and the check counts the
-  current-context points that land where a stored-context frame's beams saw through (the
-  free-space test of `hiermap.verify.freespace`, against every stored-context frame, a point counts
-  once): violation ratio v, context inlier ratio q (points within `context_inlier_m`);
-  factor (1 − v)^`context_power` · q^`context_ratio_power`.
+  travel (causal); **the stored context**: the stored frames within `context_m` of travel of j on
+  its own pass, outside the exclusion window; one frame per `context_step_m` of travel, each thinned
+  to `context_frame_points`, placed by the chain; the current context is mapped into j's frame by T
+  (optionally refined by a point-to-plane ICP of the two contexts, `context_iter`; 0 by default:
+  measured no better);
+* **the test**: a current-context point violates when at least `context_vote_frac` of the
+  stored-context frames that see its bearing (and at least one) saw past it by more than
+  `freespace_margin_m` (the free-space test of `hiermap.verify.freespace`, on each frame's polar
+  profile); v = violating / seen points. With `context_self_norm` the stored context's own points
+  are tested the same way and their ratio (chain error and moving things at that place) is
+  subtracted; factor (1 − max(0, v − v_self))^`context_power` (× the context ICP's inlier ratio
+  ^`context_ratio_power`, 0 by default).
 
-A 90° alias that fits one scan puts the walls seen along the way into the free space of the other
-pass; a true match's context lines up (Intel top 450 claims: v median 0.06 for true, 0.42 for false
-claims with the chain; 0.35 / 0.39 with dead reckoning alone — docs/method-impl.md §5, step 8).
+A 90° alias that fits one scan puts the walls seen on the way in into the free space the other pass
+saw; a true match's context lines up. The verifier applies the factor to the refined registrations
+lazily (best confidence first, only while one could still win: the same pick as checking all).
 """
 
 from __future__ import annotations
@@ -116,13 +120,10 @@ def context_check(store: ScanStore, j: int, T_j: np.ndarray, cur_pts: np.ndarray
         return 1.0, 0.0, 1.0
     fpts = cfg.context_frame_points
 
-    def near(p: np.ndarray) -> np.ndarray:  # a frame's points, thinned
-        return _even(np.asarray(p, np.float64), fpts)
-
     # current context in j's frame: T_j ∘ (chain_cur ⊖ chain_k) for every current-context frame k
     cur_rel = compose(T_j[None], relative(cur_chain, np.stack([store.chain_of(k) for k in cur_ks])))
-    src_all = _even(np.concatenate([transform_points(T_j, near(cur_pts)),
-                                    _placed([near(store.points_of(k)) for k in cur_ks], cur_rel)]),
+    src_all = _even(np.concatenate([transform_points(T_j, _even(np.asarray(cur_pts, np.float64), fpts)),
+                                    _placed([store.thinned_points_of(k, fpts) for k in cur_ks], cur_rel)]),
                     cfg.context_source_points)
     rel_st = relative(store.chain_of(j), np.stack([store.chain_of(k) for k in st_ks]))  # (S, 3) in j
     if len(src_all) < 10:
@@ -143,7 +144,8 @@ def context_check(store: ScanStore, j: int, T_j: np.ndarray, cur_pts: np.ndarray
         inv = inverse(rel_st[[b for b, _ in profs]])  # (S, 3): j's frame in each stored frame
         v = _violation(moved, er, inv, cfg)
         if cfg.context_self_norm:  # the stored context's own disagreement (its chain, moving things)
-            own = _even(_placed([near(store.points_of(k)) for k in st_ks], rel_st), cfg.context_source_points)
+            own = _even(_placed([store.thinned_points_of(k, fpts) for k in st_ks], rel_st),
+                        cfg.context_source_points)
             v_self = _violation(own, er, inv, cfg)
             v = max(0.0, v - v_self)
     factor = (1.0 - v) ** cfg.context_power * q_in ** cfg.context_ratio_power
