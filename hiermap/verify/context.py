@@ -6,11 +6,12 @@ surroundings alias far less. So a claim "the current sensor is at T in stored fr
 checked once more with a *context* on each side (docs/method-impl.md §5, step 8):
 
 * **the local chain** (`chain_step`): each frame is registered to the previous stored frame by
-  point-to-plane ICP started at the odometric step turned by each of `context_chain_starts_rad`
-  (0, ±0.3 rad; `context_chain_iter` iterations, one batch), the run with most inliers wins; the
-  odometric step is kept when that run has fewer than 50 % inliers or moved more than 1 m / 0.6 rad
-  from it. Dead reckoning alone is not enough: over 5 m of travel its heading error is 0.24 rad on
-  Intel (median; the chain's 0.03), which smears a 10 m wall by metres;
+  point-to-plane ICP started at the odometric step (`context_chain_iter` iterations); when fewer
+  than 80 % of the points end as inliers, from the step turned by each of `context_chain_starts_rad`
+  (0, ±0.3 rad, one batch) and the run with most inliers wins; the odometric step is kept when that
+  run has fewer than 50 % inliers or moved more than 1 m / 0.6 rad from it. Dead reckoning alone is
+  not enough: over 5 m of travel its heading error is 0.24 rad on Intel (median; the chain's 0.03),
+  which smears a 10 m wall by metres;
 * **the current context**: the current scan and the stored frames of the last `context_m` of
   travel (causal); **the stored context**: the stored frames within `context_m` of travel of j on
   its own pass, outside the exclusion window; one frame per `context_step_m` of travel, each thinned
@@ -40,9 +41,11 @@ from hiermap.verify.config import VerifyConfig
 from hiermap.verify.freespace import _bin
 from hiermap.verify.store import ScanStore
 
+CHAIN_GOOD_RATIO = 0.8  # a chain ICP from the odometric step with this many inliers needs no other start
 CHAIN_MIN_RATIO = 0.5  # a chain ICP with fewer inliers falls back to the odometric step
 CHAIN_MAX_DEV_M = 1.0  # ... or one that moved farther than this from it
 CHAIN_MAX_DEV_RAD = 0.6
+CHAIN_TOL = (5e-3, 1e-3)  # the chain ICP stops once every run moves less than this (m, rad) an iteration
 
 
 def chain_step(prev_pts: np.ndarray, prev_normals: np.ndarray, cur_pts: np.ndarray, odom_step: np.ndarray,
@@ -54,13 +57,16 @@ def chain_step(prev_pts: np.ndarray, prev_normals: np.ndarray, cur_pts: np.ndarr
     if len(cur_pts) < 10 or len(prev_pts) < 10 or cfg.context_chain_iter <= 0:
         return odom_step
     src = _even(np.asarray(cur_pts, np.float64), cfg.context_chain_points)
-    starts = np.tile(odom_step, (len(cfg.context_chain_starts_rad), 1))
-    starts[:, 2] += np.asarray(cfg.context_chain_starts_rad, np.float64)
-    k = len(starts)
-    tgt = np.broadcast_to(np.asarray(prev_pts, np.float64), (k, *np.shape(prev_pts)))
-    nrm = np.broadcast_to(np.asarray(prev_normals, np.float64), (k, *np.shape(prev_normals)))
-    p, ratio, rms = icp_batch(src, tgt, starts, cfg.context_chain_iter, 0.5, 0.1, nrm)
-    b = int(np.lexsort((rms, -ratio))[0])  # most inliers, then lowest RMS, then the first start
+    tgt1, nrm1 = np.asarray(prev_pts, np.float64)[None], np.asarray(prev_normals, np.float64)[None]
+    p, ratio, rms = icp_batch(src, tgt1, odom_step[None], cfg.context_chain_iter, 0.5, 0.1, nrm1, *CHAIN_TOL)
+    b = 0
+    if ratio[0] < CHAIN_GOOD_RATIO and len(cfg.context_chain_starts_rad) > 1:  # try the other starts
+        starts = np.tile(odom_step, (len(cfg.context_chain_starts_rad), 1))
+        starts[:, 2] += np.asarray(cfg.context_chain_starts_rad, np.float64)
+        k = len(starts)
+        tgt, nrm = np.broadcast_to(tgt1, (k, *tgt1.shape[1:])), np.broadcast_to(nrm1, (k, *nrm1.shape[1:]))
+        p, ratio, rms = icp_batch(src, tgt, starts, cfg.context_chain_iter, 0.5, 0.1, nrm, *CHAIN_TOL)
+        b = int(np.lexsort((rms, -ratio))[0])  # most inliers, then lowest RMS, then the first start
     dev_m = float(np.hypot(*(p[b, :2] - odom_step[:2])))
     dev_rad = abs(float(wrap_angle(p[b, 2] - odom_step[2])))
     if ratio[b] < CHAIN_MIN_RATIO or dev_m > CHAIN_MAX_DEV_M or dev_rad > CHAIN_MAX_DEV_RAD:
