@@ -810,7 +810,7 @@ def test_context_check_measures_the_violation_and_needs_a_context() -> None:
     """context_check on the alias claim: violation ratio > 0 and factor (1 − v)^power; with a context of
     the matched frame alone (a store of one frame) there is no evidence: factor 1."""
     from hiermap.lcai.poses import relative as relative_poses
-    from hiermap.verify.context import context_check
+    from hiermap.verify.context import chain_pose, context_check
     from hiermap.verify.store import points
 
     stored, alias = _context_worlds()
@@ -822,7 +822,7 @@ def test_context_check_measures_the_violation_and_needs_a_context() -> None:
         v.step(_frame(200 + k, alias, pose), _olabel(200 + k, 30, 60.0 + 0.5 * k, pose), _belief(200 + k))
     q = np.array([20.0, 7.0, 0.0])
     cur = points(_frame(300, alias, q), cfg.max_stored_points, cfg.max_point_range_m)
-    chain = v._chain_pose(cur, q)
+    chain = chain_pose(v.store, cur, q, cfg)
     np.testing.assert_allclose(chain[2], 0.0, atol=0.02)  # the scan-matched chain follows the true path
     j = 32  # the stored frame at x = 20
     T = relative_poses(poses[j], q[None])[0]

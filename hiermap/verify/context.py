@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hiermap.lcai.poses import compose, inverse, relative, transform_points, wrap_angle
+from hiermap.lcai.poses import compose, compose_one, inverse, relative, transform_points, wrap_angle
 from hiermap.verify.batch_icp import icp_batch
 from hiermap.verify.config import VerifyConfig
 from hiermap.verify.freespace import _bin
@@ -72,6 +72,18 @@ def chain_step(prev_pts: np.ndarray, prev_normals: np.ndarray, cur_pts: np.ndarr
     if ratio[b] < CHAIN_MIN_RATIO or dev_m > CHAIN_MAX_DEV_M or dev_rad > CHAIN_MAX_DEV_RAD:
         return odom_step
     return p[b]
+
+
+def chain_pose(store: ScanStore, cur_pts: np.ndarray, odom_pose: np.ndarray, cfg: VerifyConfig) -> np.ndarray:
+    """(3,) local-chain pose of the current frame (points cur_pts (m, 2), dead-reckoned pose odom_pose
+    (3,)): the last stored frame's chain pose ∘ the scan-matched step (`chain_step`); the dead-reckoned
+    pose when the context check is off or the store is empty."""
+    n = len(store)
+    if not cfg.context_check or n == 0:
+        return np.asarray(odom_pose, np.float64).copy()
+    rel = chain_step(store.points_of(n - 1), store.normals_of(n - 1), cur_pts,
+                     relative(store.odom_of(n - 1), odom_pose), cfg)
+    return compose_one(store.chain_of(n - 1), rel)
 
 
 def _even(a: np.ndarray, n: int) -> np.ndarray:

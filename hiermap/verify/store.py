@@ -4,10 +4,11 @@ Every frame the pipeline labels is stored once: its valid beams as body-frame po
 most `max_stored_points` by an even beam stride, beams beyond `max_point_range_m` dropped), a small
 appearance descriptor (`descriptor_size` quantiles of the sorted, clipped ranges: the heading-
 invariant sorted-range vector of thesis §3.4 preprocessing, resampled), its node and its odometric
-travelled distance and heading, the unit normals of its points (for point-to-plane ICP) and, when
-the free-space check is on, its polar range profile (`hiermap.verify.freespace`, float16 per bin).
-Memory is about 16·max_stored_points + 4·descriptor_size + 2·freespace_bins bytes per frame plus
-object overhead (≈3.9 kB at the defaults, measured; ≈0.4 GB for 100k frames).
+travelled distance and heading, the unit normals of its points (for point-to-plane ICP), its pose in
+the local scan-matched chain (`hiermap.verify.context`, 24 B) and, when the free-space check is on,
+its polar range profile (`hiermap.verify.freespace`, float16 per bin). Memory is about
+16·max_stored_points + 4·descriptor_size + 2·freespace_bins bytes per frame plus object overhead
+(≈3.9 kB at the defaults, measured before the chain pose; ≈0.4 GB for 100k frames).
 """
 
 from __future__ import annotations

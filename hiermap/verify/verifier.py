@@ -28,8 +28,11 @@ the filter on every frame, in seq order:
    `nearest_heading_rad` from every frame of that stretch;
 4. a confident match is propagated (`propagate`): for the next `propagate_gap` frames the stored
    frames nearest to the pose it predicts (∘ odometry) are candidates too, started at that pose;
-5. the current frame is stored under its own node (`label.node_id`) for later frames, with its polar
-   profile (free space) and dead-reckoned pose.
+5. the multi-scan context check (`context`; ours): the refined registrations' confidence × a factor
+   from the free-space consistency of the last `context_m` of scans (placed by a scan-matched local
+   chain) with the stored scans around the matched frame, applied lazily to those that could win;
+6. the current frame is stored under its own node (`label.node_id`) for later frames, with its polar
+   profile (free space), dead-reckoned pose and local-chain pose.
 
 Bad input (duplicate/out-of-order seq, label/belief seq differing from the frame's) raises
 `FrameRejected` before any state changes. The stage is deterministic (no randomness, stable sorts).
@@ -41,11 +44,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from hiermap.lcai.poses import compose_one, relative, wrap_angle
+from hiermap.lcai.poses import wrap_angle
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
-from hiermap.verify.context import chain_step, context_check
+from hiermap.verify.context import chain_pose, context_check
 from hiermap.verify.freespace import erode, freespace_scored, polar_profile
 from hiermap.verify.nearest import nearest_in_chain
 from hiermap.verify.propagate import Anchor, predicted_starts, propagated_candidates
@@ -100,7 +103,7 @@ class Verifier:
         odom = np.asarray(label.odom_pose, np.float64)
         self._cur_pose, self._cur_travel_m = odom, float(label.travelled_m)
         self._max_travel_m = max_travel_m
-        self._cur_chain = self._chain_pose(pts, odom)
+        self._cur_chain = chain_pose(self.store, pts, odom, cfg)
         self._reg_conf = 0.0
         if claim or cfg.global_frames > 0 or self._prev is not None:
             ver = self._verify(belief, claim, max_travel_m, desc, pts)
@@ -117,18 +120,6 @@ class Verifier:
         return ver
 
     # -- internals -------------------------------------------------------------------------------------
-    def _chain_pose(self, pts: np.ndarray, odom: np.ndarray) -> np.ndarray:
-        """(3,) local-chain pose of the current frame: the previous stored frame's ∘ the scan-matched
-        step (`context.chain_step`); the dead-reckoned pose when the context check is off or on the
-        first frame."""
-        n = len(self.store)
-        if not self.cfg.context_check or n == 0:
-            return np.asarray(odom, np.float64).copy()
-        last = n - 1
-        rel = chain_step(self.store.points_of(last), self.store.normals_of(last), pts,
-                         relative(self.store.odom_of(last), odom), self.cfg)
-        return compose_one(self.store.chain_of(last), rel)
-
     def _candidates(self, belief: Belief) -> list[tuple[int, float]]:
         """(node id, filter posterior) of the nodes to verify, the MAP node first."""
         out = [(int(belief.node_id), float(belief.prob))]
