@@ -4,10 +4,11 @@ Every frame the pipeline labels is stored once: its valid beams as body-frame po
 most `max_stored_points` by an even beam stride, beams beyond `max_point_range_m` dropped), a small
 appearance descriptor (`descriptor_size` quantiles of the sorted, clipped ranges: the heading-
 invariant sorted-range vector of thesis §3.4 preprocessing, resampled), its node and its odometric
-travelled distance and heading, the unit normals of its points (for point-to-plane ICP) and, when
-the free-space check is on, its polar range profile (`hiermap.verify.freespace`, float16 per bin).
-Memory is about 16·max_stored_points + 4·descriptor_size + 2·freespace_bins bytes per frame plus
-object overhead (≈3.9 kB at the defaults, measured; ≈0.4 GB for 100k frames).
+travelled distance and heading, the unit normals of its points (for point-to-plane ICP), its pose in
+the local scan-matched chain (`hiermap.verify.context`, 24 B) and, when the free-space check is on,
+its polar range profile (`hiermap.verify.freespace`, float16 per bin). Memory is about
+16·max_stored_points + 4·descriptor_size + 2·freespace_bins bytes per frame plus object overhead
+(≈3.9 kB at the defaults, measured before the chain pose; ≈0.4 GB for 100k frames).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 from hiermap.peers.base import scan_points
 from hiermap.types import Frame
 from hiermap.verify.config import VerifyConfig
-from hiermap.verify.register import normals
+from hiermap.verify.register import _thin, normals
 
 
 def descriptor(frame: Frame, size: int, clip_m: float) -> np.ndarray:
@@ -51,6 +52,7 @@ class ScanStore:
         self._desc_sq = np.zeros(64, np.float32)  # |desc|² per stored frame (global search)
         self._travel = np.zeros(64, np.float64)
         self._odom = np.zeros((64, 3), np.float64)  # dead-reckoned (x_m, y_m, theta_rad) per frame
+        self._chain = np.zeros((64, 3), np.float64)  # local-chain pose per frame (hiermap.verify.context)
         self._pts: list[np.ndarray] = []
         self._nrm: list[np.ndarray] = []
         self._node_frames: dict[int, list[int]] = {}
@@ -62,20 +64,24 @@ class ScanStore:
 
     def add(self, seq: int, node_id: int, travelled_m: float, desc: np.ndarray, pts: np.ndarray,
             profile: np.ndarray | None = None, odom_heading_rad: float = 0.0,
-            odom_xy_m: tuple[float, float] = (0.0, 0.0)) -> None:
+            odom_xy_m: tuple[float, float] = (0.0, 0.0), chain_pose: np.ndarray | None = None) -> None:
         """Append one frame (desc: (descriptor_size,), pts: (m, 2) metres, profile: (n_bins,) float16
         polar profile of `hiermap.verify.freespace`, or None: not kept; odom_heading_rad / odom_xy_m:
-        the frame's dead-reckoned pose, `Label.odom_pose`). Frames are added in travel order."""
+        the frame's dead-reckoned pose, `Label.odom_pose`; chain_pose (3,): its pose in the local
+        scan-matched chain of `hiermap.verify.context`, None: the dead-reckoned pose). Frames are added
+        in travel order."""
         i = len(self.seqs)
         if i == len(self._desc):
             self._desc = np.concatenate([self._desc, np.zeros_like(self._desc)])
             self._desc_sq = np.concatenate([self._desc_sq, np.zeros_like(self._desc_sq)])
             self._travel = np.concatenate([self._travel, np.zeros_like(self._travel)])
             self._odom = np.concatenate([self._odom, np.zeros_like(self._odom)])
+            self._chain = np.concatenate([self._chain, np.zeros_like(self._chain)])
         self._desc[i] = desc
         self._desc_sq[i] = float(np.dot(self._desc[i], self._desc[i]))
         self._travel[i] = float(travelled_m)
         self._odom[i] = (float(odom_xy_m[0]), float(odom_xy_m[1]), float(odom_heading_rad))
+        self._chain[i] = self._odom[i] if chain_pose is None else np.asarray(chain_pose, np.float64)
         self._pts.append(np.asarray(pts, np.float32))
         self._nrm.append(normals(np.asarray(pts, np.float64))[0].astype(np.float32))
         self.seqs.append(int(seq))
@@ -127,6 +133,14 @@ class ScanStore:
         idx = np.arange(lo, max(lo, hi), dtype=np.int64)
         return idx, self._odom[idx]
 
+    def travel_array(self) -> np.ndarray:
+        """(n,) odometric travel of every stored frame, metres (non-decreasing; a view)."""
+        return self._travel[: len(self.seqs)]
+
+    def chain_of(self, i: int) -> np.ndarray:
+        """(3,) local-chain pose (x_m, y_m, theta_rad) of stored frame i (`hiermap.verify.context`)."""
+        return self._chain[i].copy()
+
     def node_of(self, i: int) -> int:
         """Node id of stored frame i."""
         return self._node[i]
@@ -146,6 +160,11 @@ class ScanStore:
     def profile_of(self, i: int) -> np.ndarray | None:
         """(n_bins,) float16 polar profile of stored frame i (`hiermap.verify.freespace`); None: not kept."""
         return self._prof[i]
+
+    def thinned_points_of(self, i: int, n: int) -> np.ndarray:
+        """(min(m, n), 2) float64: at most n of stored frame i's points at an even stride, metres."""
+        p = self._pts[i]
+        return (p if len(p) <= n else p[_thin(len(p), n)]).astype(np.float64)
 
     def points_of(self, i: int) -> np.ndarray:
         """(m, 2) float64 body-frame points of stored frame i, metres."""

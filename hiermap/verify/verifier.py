@@ -34,8 +34,12 @@ the filter on every frame, in seq order:
    checks the registration's translation against the drift-corrected dead reckoning between the two
    frames; this frame's confident match (its confidence without those two factors) then teaches the
    model;
-6. the current frame is stored under its own node (`label.node_id`) for later frames, with its polar
-   profile (free space) and dead-reckoned pose.
+6. the multi-scan context check (`context`; ours; `context_check`): the refined registrations'
+   confidence × a factor from the free-space consistency of the last `context_m` of scans (placed by a
+   scan-matched local chain) with the stored scans around the matched frame, applied lazily to those
+   that could win;
+7. the current frame is stored under its own node (`label.node_id`) for later frames, with its polar
+   profile (free space), dead-reckoned pose and local-chain pose.
 
 Bad input (duplicate/out-of-order seq, label/belief seq differing from the frame's) raises
 `FrameRejected` before any state changes. The stage is deterministic (no randomness, stable sorts).
@@ -51,6 +55,7 @@ from hiermap.lcai.poses import wrap_angle
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.config import VerifyConfig
+from hiermap.verify.context import chain_pose, context_check
 from hiermap.verify.drift import DriftHypotheses
 from hiermap.verify.freespace import erode, freespace_scored, polar_profile
 from hiermap.verify.nearest import nearest_in_chain
@@ -76,6 +81,8 @@ class Verifier:
         self._n_steps = 0
         self._reg_conf = 0.0  # verified confidence of this frame's match before the box factor
         self._plain_conf = 0.0  # the same without the drift model's factors (then × the box factor)
+        self._cur_chain = np.zeros(3)  # the current frame's local-chain pose (hiermap.verify.context)
+        self._max_travel_m = 0.0  # stored frames beyond this travel are inside the exclusion window
         self.drift: DriftHypotheses | None = None  # heading-drift model (hiermap.verify.drift)
         self._codom: CorrectedOdometry | None = None  # drift-corrected dead reckoning (hiermap.verify.passes)
         if cfg.drift_tracking:
@@ -115,6 +122,8 @@ class Verifier:
         claim = bool(belief.relocalized and belief.node_id >= 0)
         odom = np.asarray(label.odom_pose, np.float64)
         self._cur_pose, self._cur_travel_m = odom, float(label.travelled_m)
+        self._max_travel_m = max_travel_m
+        self._cur_chain = chain_pose(self.store, pts, odom, cfg)
         self._reg_conf = self._plain_conf = 0.0
         if claim or cfg.global_frames > 0 or self._prev is not None:
             ver = self._verify(belief, claim, max_travel_m, desc, pts)
@@ -135,7 +144,7 @@ class Verifier:
         if self._codom is not None:
             self._codom.append(odom, float(label.travelled_m), self.drift)
         self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts, prof, float(odom[2]),
-                       (float(odom[0]), float(odom[1])))
+                       (float(odom[0]), float(odom[1])), self._cur_chain)
         self._node_submap.setdefault(int(label.node_id), int(label.submap_id))
         return ver
 
@@ -309,11 +318,12 @@ class Verifier:
     def _pick(self, regs: list[Registration], idx: list[int], owner: list[tuple[int, float]],
               pts: np.ndarray, belief: Belief) -> tuple[Registration | None, float]:
         """The registration with the highest verified confidence (first wins ties), its score times the
-        free-space factor when on, and that confidence."""
+        free-space, heading and context factors when on, and that confidence. The context check
+        (`context.context_check`, factor <= 1) runs lazily, best confidence first, and only on the
+        registrations that could still win: the same pick as checking all of them."""
         cfg = self.cfg
-        best: Registration | None = None
-        best_conf = -1.0
         cur_er = erode(self._cur_profile) if self._cur_profile is not None else None
+        scored: list[tuple[float, float, float]] = []  # (score, plain score, prior) before the context factor
         for reg in regs:
             i = idx[reg.index]
             score = reg.score if cur_er is None else freespace_scored(
@@ -330,10 +340,21 @@ class Verifier:
                 prior = owner[reg.index][1]
             elif cfg.confidence == "score_x_conf":
                 prior = float(belief.confidence)
-            conf = score * prior
-            if conf > best_conf:
-                best, best_conf = replace(reg, score=float(score)), conf
-                self._plain_conf = plain * prior
+            scored.append((score, plain, prior))
+        confs = [score * prior for score, _, prior in scored]  # verified confidence before the context factor
+        best, best_k, best_conf = None, -1, -1.0
+        for k in sorted(range(len(regs)), key=lambda k: -confs[k]):  # stable: first wins ties
+            score, plain, prior = scored[k]
+            conf = confs[k]
+            if conf < best_conf or (conf == best_conf and k > best_k):
+                continue  # cannot win: the context factor only lowers it
+            f = 1.0
+            if cfg.context_check and conf > 0 and conf >= cfg.context_min_conf:
+                f = context_check(self.store, idx[regs[k].index], regs[k].pose, pts, self._cur_chain,
+                                  self._cur_travel_m, self._max_travel_m, cfg)[0]
+            if conf * f > best_conf or (conf * f == best_conf and k < best_k):
+                best, best_k, best_conf = replace(regs[k], score=float(score * f)), k, conf * f
+                self._plain_conf = plain * prior * f
         return best, float(best_conf)
 
 
