@@ -814,7 +814,7 @@ def test_context_check_measures_the_violation_and_needs_a_context() -> None:
     from hiermap.verify.store import points
 
     stored, alias = _context_worlds()
-    cfg = VerifyConfig(global_frames=0, candidates="map", propagate_frames=0)
+    cfg = VerifyConfig(global_frames=0, candidates="map", propagate_frames=0, context_check=True)
     v = Verifier(cfg)
     poses = _straight_pass(v, stored, 53, 6)
     for k, x in enumerate(np.arange(14.0, 20.0, 0.5)):
@@ -849,3 +849,38 @@ def test_chain_step_corrects_a_drifted_odometric_step_and_falls_back_when_unsure
     got = chain_step(pa, normals(pa)[0], pb, odo, VerifyConfig())
     np.testing.assert_allclose(got, true, atol=0.03)
     assert np.array_equal(chain_step(pa, normals(pa)[0], pb[:5], odo, VerifyConfig()), odo)
+
+
+def test_pick_applies_the_context_factor_but_offers_the_drift_model_the_confidence_without_it(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """pick: the context factor (here a fixed 0.25) lowers the winner's score and confidence and can
+    change the winner; the confidence the drift model is offered stays the one without it (with the
+    context factor in it, ACES fell to 0.028 / 0.177 R@100%P / F1max: docs/method-impl.md §5 step 9)."""
+    import hiermap.verify.pick as pk
+    from hiermap.verify.factors import Query
+    from hiermap.verify.register import Registration
+    from hiermap.verify.store import ScanStore
+
+    calls: list[int] = []
+
+    def fake_context(store, j, T, pts, chain, travel_m, max_travel_m, cfg):  # noqa: ANN001, ANN202
+        calls.append(int(j))
+        return (0.25 if j == 0 else 1.0), 0.0, 0.0
+
+    monkeypatch.setattr(pk, "context_check", fake_context)
+    regs = [Registration(0, np.zeros(3), 0.9, 0.02, 10.0), Registration(1, np.zeros(3), 0.9, 0.02, 6.0)]
+    owner = [(0, 0.8), (1, 0.8)]
+    out = {}
+    for on in (False, True):
+        cfg = VerifyConfig(context_check=on, freespace_power=0, heading_check=False, drift_tracking=False)
+        q = Query(cfg, ScanStore(cfg), np.zeros(3), 50.0, 40.0, None, np.zeros(3))
+        out[on] = pk.pick(q, regs, [0, 1], owner, np.zeros((0, 2)), _belief(0, node=0))
+    best_off, conf_off, plain_off = out[False]
+    best_on, conf_on, plain_on = out[True]
+    assert best_off.index == 0 and conf_off == pytest.approx(8.0) and plain_off == pytest.approx(8.0)
+    assert best_on.index == 1 and conf_on == pytest.approx(4.8) and best_on.score == pytest.approx(6.0)
+    assert plain_on == pytest.approx(4.8)  # the winner's confidence before any context factor
+    assert calls == [0, 1]  # lazily: best first, then the one that can still win
+    regs2 = [regs[0], Registration(1, np.zeros(3), 0.9, 0.02, 1.0)]  # the penalised one still wins
+    best, conf, plain = pk.pick(q, regs2, [0, 1], owner, np.zeros((0, 2)), _belief(0, node=0))
+    assert best.index == 0 and conf == pytest.approx(2.0) and plain == pytest.approx(8.0)

@@ -183,11 +183,13 @@ class VerifyConfig(BaseModel):
                                          "rotation (this std) and the drift-corrected odometric heading "
                                          "change (the drift model's std) where that model is informative; "
                                          "0: the registration's rotation (default)")
-    context_check: bool = Field(True, description="multi-scan context check (hiermap.verify.context; "
+    context_check: bool = Field(False, description="multi-scan context check (hiermap.verify.context; "
                                 "ours, not in the thesis): the registered claim's confidence × (1 − v)^"
                                 "context_power · q^context_ratio_power, v / q the free-space violation and "
                                 "inlier ratio of the current context (the last context_m of travel) "
-                                "registered to the stored context around the matched frame; False: off")
+                                "registered to the stored context around the matched frame. Off by default: "
+                                "on top of drift tracking it lowers ACES's and Infinite Corridor's "
+                                "recall@100%P (docs/method-impl.md §5 step 9)")
     context_m: float = Field(5.0, gt=0, description="travel of each context: the current scan's last "
                              "context_m, the matched frame's ± context_m on its own pass")
     context_step_m: float = Field(1.0, gt=0, description="context frames: one per this much travel")
