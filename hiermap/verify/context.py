@@ -3,7 +3,7 @@
 A single 180° scan of an office door or a corridor crossing registers to another one like it 20–30 m
 away (Intel: runs of aliases seen at ~90°, inlier ratio 0.9, RMS 3 cm). Several metres of
 surroundings alias far less. So a claim "the current sensor is at T in stored frame j's frame" is
-checked once more with a *context* on each side (docs/method-impl.md §5, step 8):
+checked once more with a *context* on each side (docs/method-impl.md §5, step 9; opt-in, `context_check`):
 
 * **the local chain** (`chain_step`): each frame is registered to the previous stored frame by
   point-to-plane ICP started at the odometric step (`context_chain_iter` iterations); when fewer

@@ -1,7 +1,7 @@
 """Heading-drift tracking between passes (`hiermap.verify`; our addition, not in the thesis).
 
 The verify stage checks a registration's rotation θ_T against the odometric heading change between
-the two frames (`Verifier._heading_factor`). Dead-reckoned heading drifts: on the Intel log by
+the two frames (`hiermap.verify.factors.heading_factor`). Dead-reckoned heading drifts: on the Intel log by
 ≈ −0.057 rad per metre of travel, nearly linearly (a heading bias; ≈ 29 rad over its 501 m), so
 between correct matches 50–100 m apart the raw odometric heading is off by ~2–5 rad (mod 2π) and a
 tolerance loose enough for them passes aliases seen at 90° or 180°. Each confident verified match
