@@ -137,6 +137,7 @@ class VerifyConfig(BaseModel):
                                      "registration that puts the current sensor farther than "
                                      "nearest_radius_m or nearest_heading_rad from every stored frame of "
                                      "that stretch says it is not at a stored place; 0: off")
+    # -- heading-drift tracking between passes (hiermap.verify.drift, passes; step 8) -----------------------
     drift_tracking: bool = Field(True, description="heading-drift tracking between passes "
                                  "(hiermap.verify.drift; our addition): fit the odometric heading drift "
                                  "along the travel from the confident matches so far and check a "
@@ -183,6 +184,7 @@ class VerifyConfig(BaseModel):
                                          "rotation (this std) and the drift-corrected odometric heading "
                                          "change (the drift model's std) where that model is informative; "
                                          "0: the registration's rotation (default)")
+    # -- multi-scan context check (hiermap.verify.context; step 9, opt-in) ---------------------------------
     context_check: bool = Field(False, description="multi-scan context check (hiermap.verify.context; "
                                 "ours, not in the thesis): the registered claim's confidence × (1 − v)^"
                                 "context_power · q^context_ratio_power, v / q the free-space violation and "

@@ -17,8 +17,8 @@ the filter on every frame, in seq order:
 2. the verified confidence is the ICP score × a corridor factor × the inlier-spread factor (both in
    `register`) × the free-space consistency of the two scans (`freespace`: points of one scan the
    registration puts where the other's beams saw through) × the odometric heading consistency
-   (`factors.heading_factor`: the registration's rotation against the two frames' dead-reckoned headings,
-   with a tolerance that grows with the travel between them), optionally times the prior of the
+   (`factors.heading_factor`: the registration's rotation against the two frames' dead-reckoned
+   headings, with a tolerance that grows with the travel between them), optionally times the prior of the
    named node (`confidence`): the filter's posterior, floored at `global_prior` when the global
    search is on (`global_confidence`); with `refine_top` > 1 the highest such confidence names it
    (`pick`);
@@ -33,14 +33,16 @@ the filter on every frame, in seq order:
    odometric heading drift along the travel; where that model is informative, the heading factor
    checks the rotation against the drift-corrected odometric heading change, and a position factor
    checks the registration's translation against the drift-corrected dead reckoning between the two
-   frames; this frame's confident match (its confidence without those two factors) then teaches the
-   model;
-6. the multi-scan context check (`context`; ours; `context_check`): the refined registrations'
-   confidence × a factor from the free-space consistency of the last `context_m` of scans (placed by a
-   scan-matched local chain) with the stored scans around the matched frame, applied lazily to those
-   that could win;
+   frames (`factors`); this frame's confident match (its confidence without those two factors and
+   without the context factor) then teaches the model;
+6. the multi-scan context check (`context`; ours; `context_check`, off by default: on top of drift
+   tracking it lowered ACES's and Infinite Corridor's recall@100%P): the refined registrations'
+   confidence × a factor from the free-space consistency of the last `context_m` of scans (placed by
+   a scan-matched local chain) with the stored scans around the matched frame, applied lazily to
+   those that could win (`pick`);
 7. the current frame is stored under its own node (`label.node_id`) for later frames, with its polar
-   profile (free space), dead-reckoned pose and local-chain pose.
+   profile (free space), dead-reckoned pose and local-chain pose (the dead-reckoned one with the
+   context check off).
 
 Bad input (duplicate/out-of-order seq, label/belief seq differing from the frame's) raises
 `FrameRejected` before any state changes. The stage is deterministic (no randomness, stable sorts).
