@@ -809,7 +809,7 @@ def test_a_context_alias_that_a_single_scan_cannot_reject_is_rejected() -> None:
 def test_context_check_measures_the_violation_and_needs_a_context() -> None:
     """context_check on the alias claim: violation ratio > 0 and factor (1 − v)^power; with a context of
     the matched frame alone (a store of one frame) there is no evidence: factor 1."""
-    from hiermap.lcai.poses import relative as relative_poses
+    from hiermap.se2 import relative as relative_poses
     from hiermap.verify.context import chain_pose, context_check
     from hiermap.verify.store import points
 
@@ -836,7 +836,7 @@ def test_context_check_measures_the_violation_and_needs_a_context() -> None:
 def test_chain_step_corrects_a_drifted_odometric_step_and_falls_back_when_unsure() -> None:
     """Two scans 0.5 m apart: the odometric step off by 0.2 m and 0.08 rad is scan-matched back to the
     true one; too few points: the odometric step is kept."""
-    from hiermap.lcai.poses import relative as relative_poses
+    from hiermap.se2 import relative as relative_poses
     from hiermap.verify.context import chain_step
     from hiermap.verify.register import normals
     from hiermap.verify.store import points

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hiermap.lcai.poses import compose_one, relative, wrap_angle
+from hiermap.se2 import compose_one, relative, wrap_angle
 from hiermap.verify import Verifier, VerifyConfig
 from hiermap.verify.drift import DriftHypotheses, HeadingDrift
 from hiermap.verify.passes import CorrectedOdometry

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hiermap.lcai.poses import wrap_angle
+from hiermap.se2 import wrap_angle
 from hiermap.types import Belief
 from hiermap.verify.config import VerifyConfig
 from hiermap.verify.register import initial_rotations

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hiermap.lcai.poses import compose, compose_one, inverse, relative, transform_points, wrap_angle
+from hiermap.se2 import compose, compose_one, inverse, relative, transform_points, wrap_angle
 from hiermap.verify.batch_icp import icp_batch
 from hiermap.verify.config import VerifyConfig
 from hiermap.verify.freespace import _bin

@@ -39,7 +39,7 @@ import copy
 import numpy as np
 import scipy.linalg
 
-from hiermap.lcai.poses import wrap_angle
+from hiermap.se2 import wrap_angle
 
 _GAUGE_INFO = 1e8  # information of the E_0 = 0 prior (the drift is only defined up to a constant)
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hiermap.lcai.poses import wrap_angle
+from hiermap.se2 import wrap_angle
 from hiermap.verify.config import VerifyConfig
 from hiermap.verify.drift import DriftHypotheses
 from hiermap.verify.passes import CorrectedOdometry

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hiermap.lcai.poses import relative, wrap_angle  # the project's SE(2) algebra (⊕, ⊖, thesis eq 4.8-4.9)
+from hiermap.se2 import relative, wrap_angle  # the project's SE(2) algebra (⊕, ⊖, thesis eq 4.8-4.9)
 
 
 def _box_ratio(rel: np.ndarray, T_j: np.ndarray, radius_m: float, heading_rad: float) -> np.ndarray:

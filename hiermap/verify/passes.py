@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hiermap.lcai.poses import relative, wrap_angle
+from hiermap.se2 import relative, wrap_angle
 from hiermap.verify.drift import DriftHypotheses, HeadingDrift
 
 Drift = HeadingDrift | DriftHypotheses

@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hiermap.lcai.poses import compose_one, relative, wrap_angle
+from hiermap.se2 import compose_one, relative, wrap_angle
 from hiermap.verify.config import VerifyConfig
 from hiermap.verify.nearest import chain_ranked
 from hiermap.verify.register import initial_rotations

@@ -17,7 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from hiermap.lcai.poses import wrap_angle
+from hiermap.se2 import wrap_angle
 from hiermap.verify.batch_icp import NearestTarget, icp_batch, pad_targets
 from hiermap.verify.config import VerifyConfig
 

@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hiermap.lcai.poses import wrap_angle
+from hiermap.se2 import wrap_angle
 from hiermap.segmentation import FrameRejected
 from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.candidates import claim_candidates, coarse_starts, global_candidates, posteriors
