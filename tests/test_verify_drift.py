@@ -154,6 +154,40 @@ def test_corrected_odometry_removes_a_known_heading_bias() -> None:
     assert abs(float(wrap_angle(fixed[2] - truth[2]))) < 0.1
 
 
+@pytest.mark.parametrize("seed", [2, 3])
+def test_nearest_naming_on_the_corrected_stretch_removes_the_stretchs_heading_drift(seed: int) -> None:
+    """Odometry with a heading bias of 0.09 rad/m (Intel's local rate): composing a registration into
+    a neighbour 4 m along the stored stretch with the raw dead-reckoned poses turns it by ~0.36 rad;
+    with the drift-corrected poses (`CorrectedOdometry.corrected_of`, `nearest_drift_corrected`) the
+    composed heading is the true one to 0.05 rad."""
+    from hiermap.verify.nearest import nearest_in_chain
+    P, s = _path(seed, 200)
+    rate = 0.09
+    odo = [P[0].copy()]
+    for k in range(1, len(P)):
+        d = relative(P[k - 1], P[k])
+        d[2] += rate * (s[k] - s[k - 1])
+        odo.append(compose_one(odo[-1], d))
+    odo = np.asarray(odo)
+    hd = HeadingDrift()
+    for k in range(12):
+        hd.add_unwrapped(10.0 * k + 12.0, 10.0 * k, rate * 12.0)
+    co = CorrectedOdometry()
+    for k in range(len(P)):
+        co.append(odo[k], s[k], hd)
+    co.refresh(hd)
+    j = 100
+    far = int(np.searchsorted(s, s[j] + 4.0))
+    w = np.arange(j - 12, far + 1)
+    cur = compose_one(P[far], np.array([0.3, 0.2, 0.1]))  # the true current pose, near frame `far`
+    T_j = relative(P[j], cur)  # a perfect registration onto frame j
+    for poses, ok in ((odo[w], False), (co.corrected_of(w), True)):
+        i2, pose, _ = nearest_in_chain(w, poses, j, poses[w == j][0], T_j, 3.0, 0.9)
+        assert i2 >= far - 3  # a frame near the current pose, 3-4 m along the stretch from j
+        err = abs(float(wrap_angle(pose[2] - relative(P[i2], cur)[2])))
+        assert (err < 0.05) if ok else (err > 0.25)
+
+
 def test_the_switch_turns_the_drift_model_off() -> None:
     assert Verifier(VerifyConfig(drift_tracking=False)).drift is None
     v = Verifier(VerifyConfig())

@@ -184,6 +184,11 @@ class VerifyConfig(BaseModel):
                                          "rotation (this std) and the drift-corrected odometric heading "
                                          "change (the drift model's std) where that model is informative; "
                                          "0: the registration's rotation (default)")
+    nearest_drift_corrected: bool = Field(False, description="with drift_tracking: the nearest-frame "
+                                          "naming and the box factor compose the registration with the "
+                                          "drift-corrected dead-reckoned poses of the matched frame's "
+                                          "stretch (hiermap.verify.passes) instead of the raw ones (Intel's "
+                                          "odometric heading drifts up to 0.09 rad/m, 0.2 rad over 2 m)")
     # -- multi-scan context check (hiermap.verify.context; step 9, opt-in) ---------------------------------
     context_check: bool = Field(False, description="multi-scan context check (hiermap.verify.context; "
                                 "ours, not in the thesis): the registered claim's confidence × (1 − v)^"

@@ -87,6 +87,10 @@ class CorrectedOdometry:
         pc[:, 2] = th
         self._pc[:n] = pc
 
+    def corrected_of(self, idx: np.ndarray) -> np.ndarray:
+        """(w, 3) corrected poses (x_m, y_m, theta_rad, theta unwrapped) of the stored frames idx (w,)."""
+        return self._pc[np.asarray(idx, np.int64)].copy()
+
     def relative_pose(self, j: int, odom_now: np.ndarray, travel_now_m: float, drift: Drift | None
                       ) -> np.ndarray:
         """Corrected pose (3,) of the current frame (raw pose odom_now (3,), travel m; not stored yet)

@@ -187,7 +187,11 @@ class Verifier:
         if cfg.nearest_chain_m > 0 or cfg.nearest_box_decay > 0:
             w, odom_w = store.odom_window(i, cfg.nearest_chain_m, max_travel_m)
             reg_pose = fused_heading(q, i, reg.pose) if cfg.drift_box_reg_std_rad > 0 else reg.pose
-            i2, pose, ratio = nearest_in_chain(w, odom_w, i, store.odom_of(i), reg_pose,
+            odom_i = store.odom_of(i)
+            codom = self._codom
+            if cfg.nearest_drift_corrected and codom is not None and len(codom) == len(store.seqs):
+                odom_w, odom_i = codom.corrected_of(w), codom.corrected_of(np.array([i]))[0]
+            i2, pose, ratio = nearest_in_chain(w, odom_w, i, odom_i, reg_pose,
                                                cfg.nearest_radius_m, cfg.nearest_heading_rad)
             if i2 != i:
                 i = i2
