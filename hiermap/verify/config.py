@@ -188,7 +188,9 @@ class VerifyConfig(BaseModel):
                                           "naming and the box factor compose the registration with the "
                                           "drift-corrected dead-reckoned poses of the matched frame's "
                                           "stretch (hiermap.verify.passes) instead of the raw ones (Intel's "
-                                          "odometric heading drifts up to 0.09 rad/m, 0.2 rad over 2 m)")
+                                          "odometric heading drifts up to 0.09 rad/m, 0.2 rad over 2 m; "
+                                          "Intel R@100%P 0.448 -> 0.506, five-log F1max / PR-AUC totals "
+                                          "-0.001: docs/method-impl.md §5 step 8)")
     # -- multi-scan context check (hiermap.verify.context; step 9, opt-in) ---------------------------------
     context_check: bool = Field(False, description="multi-scan context check (hiermap.verify.context; "
                                 "ours, not in the thesis): the registered claim's confidence × (1 − v)^"
