@@ -184,7 +184,7 @@ class VerifyConfig(BaseModel):
                                          "rotation (this std) and the drift-corrected odometric heading "
                                          "change (the drift model's std) where that model is informative; "
                                          "0: the registration's rotation (default)")
-    nearest_drift_corrected: bool = Field(False, description="with drift_tracking: the nearest-frame "
+    nearest_drift_corrected: bool = Field(True, description="with drift_tracking: the nearest-frame "
                                           "naming and the box factor compose the registration with the "
                                           "drift-corrected dead-reckoned poses of the matched frame's "
                                           "stretch (hiermap.verify.passes) instead of the raw ones (Intel's "
