@@ -127,11 +127,9 @@ def test_corrected_odometry_without_drift_is_the_raw_relative_pose() -> None:
     assert np.allclose(co.relative_pose(10, P[250], s[250], None), relative(P[10], P[250]), atol=1e-9)
 
 
-def test_corrected_odometry_removes_a_known_heading_bias() -> None:
-    """Odometry = the true path with a heading bias of 0.05 rad/m; the drift model told that bias
-    (measurements of it) recovers the true relative pose of two frames 100 m apart."""
-    P, s = _path(1, 400)
-    rate = 0.05
+def _biased_and_corrected(P: np.ndarray, s: np.ndarray, rate: float, n_meas: int, n_frames: int):
+    """Odometry = the true path P with a heading bias of `rate` rad/m; a drift model told that bias by
+    `n_meas` measurements over 12 m spans every 10 m; the corrected odometry of the first `n_frames`."""
     odo = [P[0].copy()]
     for k in range(1, len(P)):
         d = relative(P[k - 1], P[k])
@@ -139,13 +137,20 @@ def test_corrected_odometry_removes_a_known_heading_bias() -> None:
         odo.append(compose_one(odo[-1], d))
     odo = np.asarray(odo)
     hd = HeadingDrift()
-    for k in range(20):
-        a = 10.0 * k
-        hd.add_unwrapped(a + 12.0, a, rate * 12.0)
+    for k in range(n_meas):
+        hd.add_unwrapped(10.0 * k + 12.0, 10.0 * k, rate * 12.0)
     co = CorrectedOdometry()
-    for k in range(300):
+    for k in range(n_frames):
         co.append(odo[k], s[k], hd)
     co.refresh(hd)
+    return odo, hd, co
+
+
+def test_corrected_odometry_removes_a_known_heading_bias() -> None:
+    """Odometry = the true path with a heading bias of 0.05 rad/m; the drift model told that bias
+    (measurements of it) recovers the true relative pose of two frames 100 m apart."""
+    P, s = _path(1, 400)
+    odo, hd, co = _biased_and_corrected(P, s, 0.05, n_meas=20, n_frames=300)
     j = int(np.searchsorted(s, s[300] - 100.0))
     raw = relative(odo[j], odo[300])
     fixed = co.relative_pose(j, odo[300], s[300], hd)
@@ -162,20 +167,7 @@ def test_nearest_naming_on_the_corrected_stretch_removes_the_stretchs_heading_dr
     composed heading is the true one to 0.05 rad."""
     from hiermap.verify.nearest import nearest_in_chain
     P, s = _path(seed, 200)
-    rate = 0.09
-    odo = [P[0].copy()]
-    for k in range(1, len(P)):
-        d = relative(P[k - 1], P[k])
-        d[2] += rate * (s[k] - s[k - 1])
-        odo.append(compose_one(odo[-1], d))
-    odo = np.asarray(odo)
-    hd = HeadingDrift()
-    for k in range(12):
-        hd.add_unwrapped(10.0 * k + 12.0, 10.0 * k, rate * 12.0)
-    co = CorrectedOdometry()
-    for k in range(len(P)):
-        co.append(odo[k], s[k], hd)
-    co.refresh(hd)
+    odo, hd, co = _biased_and_corrected(P, s, 0.09, n_meas=12, n_frames=len(P))
     j = 100
     far = int(np.searchsorted(s, s[j] + 4.0))
     w = np.arange(j - 12, far + 1)
