@@ -38,7 +38,7 @@ import numpy as np
 from hiermap.se2 import compose, compose_one, inverse, relative, transform_points, wrap_angle
 from hiermap.verify.batch_icp import icp_batch
 from hiermap.verify.config import VerifyConfig
-from hiermap.verify.freespace import _bin
+from hiermap.verify.freespace import _bin, erode
 from hiermap.verify.store import ScanStore
 
 CHAIN_GOOD_RATIO = 0.8  # a chain ICP from the odometric step with this many inliers needs no other start
@@ -106,13 +106,6 @@ def _sampled(store: ScanStore, lo_m: float, hi_m: float, step_m: float) -> list[
     return out
 
 
-def _erode_rows(p: np.ndarray) -> np.ndarray:
-    """`freespace.erode` of every row of p (S, bins) at once."""
-    q = np.where(p > 0, p, np.inf)
-    m = np.minimum(np.minimum(q, np.roll(q, 1, axis=1)), np.roll(q, -1, axis=1))
-    return np.where(np.isfinite(m), m, 0.0)
-
-
 def _placed(pts: list[np.ndarray], poses: np.ndarray) -> np.ndarray:
     """(sum k_i, 2): every frame's points pts[i] (k_i, 2) moved by its pose poses[i] (3,) (one call)."""
     owner = np.repeat(np.arange(len(pts)), [len(p) for p in pts])
@@ -158,7 +151,7 @@ def context_check(store: ScanStore, j: int, T_j: np.ndarray, cur_pts: np.ndarray
     profs = [(b, pr) for b, pr in profs if pr is not None]
     v = 0.0
     if profs:
-        er = _erode_rows(np.stack([pr for _, pr in profs]).astype(np.float64))  # (S, bins)
+        er = erode(np.stack([pr for _, pr in profs]))  # (S, bins)
         inv = inverse(rel_st[[b for b, _ in profs]])  # (S, 3): j's frame in each stored frame
         v = _violation(moved, er, inv, cfg)
         if cfg.context_self_norm:  # the stored context's own disagreement (its chain, moving things)

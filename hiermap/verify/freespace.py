@@ -48,11 +48,11 @@ def _bin(angle_rad: np.ndarray, n_bins: int) -> np.ndarray:
 
 
 def erode(profile: np.ndarray) -> np.ndarray:
-    """(n,) float64: the smallest known (> 0) range of each bin and its two circular neighbours; 0 where
-    all three are unknown."""
+    """(..., n) float64: the smallest known (> 0) range of each bin and its two circular neighbours
+    along the last axis (one profile (n,) or rows of profiles (S, n)); 0 where all three are unknown."""
     p = np.asarray(profile, np.float64)
     q = np.where(p > 0, p, np.inf)
-    m = np.minimum(np.minimum(q, np.roll(q, 1)), np.roll(q, -1))
+    m = np.minimum(np.minimum(q, np.roll(q, 1, axis=-1)), np.roll(q, -1, axis=-1))
     return np.where(np.isfinite(m), m, 0.0)
 
 

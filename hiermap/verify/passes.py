@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hiermap.se2 import relative, wrap_angle
+from hiermap.se2 import compose_one, relative, wrap_angle
 from hiermap.verify.drift import DriftHypotheses, HeadingDrift
 
 Drift = HeadingDrift | DriftHypotheses
@@ -42,11 +42,8 @@ class CorrectedOdometry:
     def _corrected_step(self, k: int, odom: np.ndarray, theta_u: float, drift_rad: float) -> np.ndarray:
         """Corrected pose (3,) of a frame following stored frame k (raw pose odom, unwrapped heading
         theta_u, estimated drift drift_rad at its travel)."""
-        inc = relative(self._odom[k], odom)
-        th = self._pc[k, 2]
-        c, s = np.cos(th), np.sin(th)
-        return np.array([self._pc[k, 0] + c * inc[0] - s * inc[1], self._pc[k, 1] + s * inc[0] + c * inc[1],
-                         theta_u - drift_rad])
+        x, y, _ = compose_one(self._pc[k], relative(self._odom[k], odom))
+        return np.array([x, y, theta_u - drift_rad])
 
     def _unwrapped(self, theta_rad: float) -> float:
         if self._n == 0:
