@@ -165,29 +165,22 @@ class Inbox:
         self, stream: str, sample: zenoh.Sample, encoding: str, handler: Handler | None, out: list[Item]
     ) -> int:
         """Hand on the messages of one sample (a batch's items in order); returns how many."""
-        payload = sample.payload.to_bytes()
+        try:
+            items = sample_items(sample)
+        except batch.BatchError as exc:
+            if self.on_bad_batch is not None:
+                self.on_bad_batch(stream, exc)
+            return 1
         if batch.is_batch(encoding):
-            try:
-                entries = batch.unpack(payload)
-            except batch.BatchError as exc:
-                if self.on_bad_batch is not None:
-                    self.on_bad_batch(stream, exc)
-                return 1
             self.batches += 1
-            enc = batch.item_encoding(encoding)
-            if handler is not None:
-                key = str(sample.key_expr)
-                for prev, item in entries:
-                    handler(key, item, enc, prev)
-            else:
-                now = time.monotonic()
-                out.extend((stream, item, enc, prev, now) for prev, item in entries)
-            return len(entries)
         if handler is not None:
-            handler(str(sample.key_expr), payload, encoding, prev_of(sample))
+            key = str(sample.key_expr)
+            for payload, enc, prev in items:
+                handler(key, payload, enc, prev)
         else:
-            out.append((stream, payload, encoding, prev_of(sample), time.monotonic()))
-        return 1
+            now = time.monotonic()
+            out.extend((stream, payload, enc, prev, now) for payload, enc, prev in items)
+        return len(items)
 
     def wake(self) -> None:
         """Wake a blocked loop now (stop, a resync trigger) instead of at the next tick."""
