@@ -97,9 +97,16 @@ def _array_plan(spec: MessageSpec) -> _ArrayPlan:
 
 
 def check_arrays(
-    owner: str, spec: MessageSpec, caps: dict[str, int], values: dict[str, Any], err: type[Exception]
+    owner: str,
+    spec: MessageSpec,
+    caps: dict[str, int],
+    values: dict[str, Any],
+    err: type[Exception],
+    built: bool = False,
 ) -> dict[str, int]:
-    """Dtype, shape-consistency, size-cap, finiteness and bound checks; returns the symbol lengths."""
+    """Dtype, shape-consistency, size-cap, finiteness and bound checks; returns the symbol lengths.
+    `built`: the arrays were made by the codec from their checked descriptors (an ndarray of the
+    field's dtype and number of axes each), so those two checks are skipped."""
     dims: dict[str, int] = {}
     source: dict[str, str] = {}
     for name, a_spec, np_dtype, ndim, shape, screen in _array_plan(spec):
@@ -108,10 +115,11 @@ def check_arrays(
             if a_spec.optional:
                 continue
             raise err(f"{owner}.{name}: required array is missing")
-        if not isinstance(a, np.ndarray):
-            raise err(f"{owner}.{name}: expected an array, got {type(a).__name__}")
-        if a.dtype != np_dtype:
-            raise err(f"{owner}.{name}: dtype {a.dtype.str} is not the required {a_spec.dtype}")
+        if not built:
+            if not isinstance(a, np.ndarray):
+                raise err(f"{owner}.{name}: expected an array, got {type(a).__name__}")
+            if a.dtype != np_dtype:
+                raise err(f"{owner}.{name}: dtype {a.dtype.str} is not the required {a_spec.dtype}")
         got_shape = a.shape
         if len(got_shape) != ndim:
             raise err(
@@ -144,7 +152,7 @@ def _bad_values(a: np.ndarray, spec: Arr) -> bool:
     sum; `_explain` then finds nothing and accepts). Small arrays go through Python floats."""
     ge, le = spec.ge, spec.le
     if a.size <= 16:
-        for v in a.ravel().tolist():
+        for v in (a.tolist() if a.ndim == 1 else a.ravel().tolist()):
             if v != v:
                 if not spec.nan:
                     return True

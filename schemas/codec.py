@@ -260,13 +260,13 @@ def _build(cls: type[M], header: dict[str, Any], data: bytes, pos: int) -> M:
         if is_bytes:
             values[name] = check_scalar(owner, field_spec, bytes(data[pos : pos + nbytes]), DecodeError)
         else:
-            arr = np.frombuffer(data, dt, count, pos).copy()
+            arr = np.frombuffer(data, dt, count, pos)  # a read-only view of the payload: no copy
             values[name] = arr if ndim == 1 else arr.reshape(shape)
         pos += nbytes + (-nbytes) % 8
     for name in bytes_names:
         if name not in seen:
             raise DecodeError(f"{owner}.{name}: required bytes field is missing")
-    dims = check_arrays(owner, spec, cls.DIM_CAPS, values, DecodeError)
+    dims = check_arrays(owner, spec, cls.DIM_CAPS, values, DecodeError, built=True)
     if pos != size:
         raise DecodeError(f"{owner}: {size - pos} trailing bytes after the last array")
     try:

@@ -651,3 +651,32 @@ def test_image_pixels_must_be_uint8() -> None:
         m.GeoImage.from_core(
             core.GeoImage(pixels=np.zeros((4, 4), np.float32), origin_xy_m=np.zeros(2), m_per_px=1)
         )
+
+
+def test_decoded_arrays_are_read_only_views_equal_to_the_original() -> None:
+    """Decode makes no copy: its arrays are read-only (a consumer cannot change a message that others
+    may hold), and they carry exactly the values that were encoded (1-D and 2-D arrays)."""
+    rng = np.random.default_rng(7)
+    frame = m.Frame(
+        vehicle="ugv1", seq=3, stamp_s=1.5, ranges_m=rng.uniform(0, 10, 181).astype(np.float32),
+        angle_min_rad=-1.0, angle_increment_rad=0.01, max_range_m=10.0, odom_delta=rng.normal(size=3),
+    )
+    got = codec.decode(codec.encode(frame), m.Frame)
+    np.testing.assert_array_equal(got.ranges_m, frame.ranges_m)
+    np.testing.assert_array_equal(got.odom_delta, frame.odom_delta)
+    for arr in (got.ranges_m, got.odom_delta):
+        assert not arr.flags.writeable
+        with pytest.raises(ValueError, match="read-only"):
+            arr[0] = 1.0
+    basis = rng.normal(size=(181, 4))
+    model = m.EigenModel.from_core(
+        core.EigenModel(
+            version=1, seq=3, mean=rng.normal(size=181), basis=basis, submap_ids=np.arange(2),
+            submap_means=rng.normal(size=(2, 4)), submap_spreads=np.ones(2), submap_counts=np.full(2, 5),
+            eigenvalues=np.sort(rng.uniform(0, 1, 4))[::-1],
+        ),
+        vehicle="ugv1",
+    )
+    back = codec.decode(codec.encode(model), m.EigenModel)
+    assert back.basis.shape == (181, 4) and not back.basis.flags.writeable
+    np.testing.assert_array_equal(back.basis, basis)
