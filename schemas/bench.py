@@ -4,10 +4,16 @@ The baseline is what a team would write first: a pydantic model with list fields
 `model_dump_json` and parsed with `model_validate_json` (which also validates types). Timings are
 best-of-`repeat` process CPU time per message (robust on a shared machine, where wall-clock time
 mostly measures the neighbours); run via `hiermap bench codec`.
+
+`run_cold` times the same decode **cold**: once after each sleep of `gap_ms` (13.3 ms = one frame
+at 75 Hz, what a stage does between frames), the median over `number` decodes. On a shared VM the
+caches are then cold (other tenants ran meanwhile) and the same code costs many times more: this is
+the cost per message on the frame → belief path at a sensor rate, which the hot figure hides.
 """
 
 from __future__ import annotations
 
+import statistics
 import time
 import timeit
 from dataclasses import dataclass
@@ -110,3 +116,26 @@ def run(beams: int = 361, number: int = 5000, repeat: int = 5) -> list[BenchRow]
         )
     )
     return rows
+
+
+def run_cold(beams: int = 361, number: int = 100, gap_ms: float = 13.3) -> dict[str, float]:
+    """Median CPU µs of one codec / JSON decode made after a `gap_ms` sleep (cold caches), `number`
+    times each: {"codec_us": ..., "json_us": ...}."""
+    msg = sample_frame(beams)
+    data = codec.encode(msg)
+    lists = {name: getattr(msg, name).tolist() for name in ("ranges_m", "odom_delta", "gt_pose")}
+    text = JsonFrame(**{**msg.__dict__, **lists}).model_dump_json()
+    fns = {
+        "codec_us": lambda: codec.decode(data, Frame),
+        "json_us": lambda: JsonFrame.model_validate_json(text),
+    }
+    out = {}
+    for name, fn in fns.items():
+        times = []
+        for _ in range(number):
+            time.sleep(gap_ms / 1e3)
+            t0 = time.process_time()
+            fn()
+            times.append(time.process_time() - t0)
+        out[name] = statistics.median(times) * 1e6
+    return out

@@ -86,9 +86,12 @@ def test_info_on_a_damaged_file_is_one_line_exit_2(tmp_path: Path, recording: Pa
 
 
 def test_bench_codec_prints_table_with_ratios() -> None:
-    out = _cli("bench", "codec", "--number", "20", "--repeat", "1", "--beams", "361")
+    out = _cli(
+        "bench", "codec", "--number", "20", "--repeat", "1", "--beams", "361", "--cold", "3", "--gap-ms", "1"
+    )
     assert out.returncode == 0, out.stderr
     assert "hiermap-codec/1" in out.stdout and "pydantic JSON" in out.stdout and "ratio" in out.stdout
+    assert "cold caches" in out.stdout and "cold / hot" in out.stdout
 
 
 def test_recover_command(tmp_path: Path, recording: Path) -> None:

@@ -57,9 +57,15 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         beams: int = typer.Option(361, min=1, max=8192, help="Beams per frame."),
         number: int = typer.Option(5000, min=10, help="Messages per timing run."),
         repeat: int = typer.Option(5, min=1, help="Timing runs; the best is reported."),
+        cold: int = typer.Option(
+            100, min=0, help="Also time this many cold decodes, each after a --gap-ms sleep (0: skip)."
+        ),
+        gap_ms: float = typer.Option(13.3, min=0.0, help="Sleep before each cold decode (13.3 = 75 Hz)."),
     ) -> None:
         """Encode+decode time and size of one laser frame: hiermap-codec/1 vs pydantic JSON of the same
-        fields as lists (model_dump_json / model_validate_json). Prints a table with ratios.
+        fields as lists (model_dump_json / model_validate_json). Prints a table with ratios, then the
+        decode time with cold caches (one decode after each --gap-ms sleep, as a stage decodes a
+        frame at 75 Hz), which on a shared VM is many times the hot figure.
 
         Example: hiermap bench codec --beams 361
         """
@@ -92,6 +98,17 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
             "",
         )
         _console().print(table)
+        if cold:
+            from schemas.bench import run_cold
+
+            c = run_cold(beams=beams, number=cold, gap_ms=gap_ms)
+            title = f"decode with cold caches: median of {cold}, each after a {gap_ms:g} ms sleep"
+            cold_table = Table(title=title)
+            for col in ("format", "cold decode µs", "cold / hot"):
+                cold_table.add_column(col, justify="left" if col == "format" else "right")
+            for r, key in ((ours, "codec_us"), (base, "json_us")):
+                cold_table.add_row(r.name, f"{c[key]:.1f}", f"{c[key] / r.decode_us:.1f}x")
+            _console().print(cold_table)
 
 
 def _print_info(summary: dict) -> None:
