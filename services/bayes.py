@@ -53,9 +53,6 @@ class BayesStage(StageLogic):
     def required(self) -> tuple[str, ...]:
         return ("label", "eigenframe")
 
-    def validate(self, stream: str, msg: Any) -> None:
-        self.guard.check(stream, msg)
-
     def ready(self, seq: int, parts: dict[str, Any]) -> bool:
         version = parts["eigenframe"].model_version
         if version <= self.model_version:

@@ -3,7 +3,8 @@
 `load_pipeline_config` is how every stage process gets the same `PipelineConfig` as the offline
 runner (`--pipeline-config FILE`, YAML or JSON; no file = the defaults). `VehicleGuard` is the
 stage-side part of input validation that the codec cannot do alone: the message's `vehicle` must be
-the one this process serves, and a frame stream keeps one beam count (the first accepted frame's).
+the one this process serves, and a stream keeps the sizes (beams, λ, d) of the first message the
+process consumes in seq order, not of whichever arrives first.
 `HopTrace` records per-seq timestamps for the latency breakdown of `services.bench.hops` (off
 unless `HIERMAP_TRACE_DIR` is set).
 """
@@ -64,35 +65,80 @@ class HopTrace:
         self.path.write_text(json.dumps(self.events))
 
 
-def _signature(msg: Any) -> tuple[int, ...] | None:
-    """The sizes that stay fixed along one stream: beams of a frame, λ of an eigenframe, (d, λ) of a
-    model. None for messages without such sizes."""
+def _signature(msg: Any) -> tuple[str, tuple[int, ...]] | None:
+    """(what, sizes) of the sizes that stay fixed along one stream: beams of a frame, λ of an
+    eigenframe, (d, λ) of a model. None for messages without such sizes."""
     name = type(msg).__name__
     if name == "Frame":
-        return (int(msg.ranges_m.shape[0]),)
+        return "ranges_m gives beams", (int(msg.ranges_m.shape[0]),)
     if name == "EigenFrame":
-        return (int(msg.w.shape[0]),)
+        return "w gives λ", (int(msg.w.shape[0]),)
     if name == "EigenModel":
-        return (int(msg.mean.shape[0]), int(msg.basis.shape[1]))
+        return "mean/basis give (d, λ)", (int(msg.mean.shape[0]), int(msg.basis.shape[1]))
     return None
 
 
+def _show(sizes: tuple[int, ...]) -> str:
+    return str(sizes[0]) if len(sizes) == 1 else str(sizes)
+
+
 class VehicleGuard:
-    """Rejects messages of another vehicle and messages whose fixed sizes (beams, λ, d) differ from
-    the first accepted message of the same stream. The codec already checked each message on its
-    own (dtypes, shapes consistent within it, finite numbers, caps); this is the across-messages
-    part, so a forged frame with another beam count can never take the place of a real one."""
+    """The across-messages input checks of one service (the codec already checked each message on
+    its own: dtypes, shapes consistent within it, finite numbers, caps): the message's vehicle must
+    be the one served, and the sizes that stay fixed along a stream (beams of a frame, λ of an
+    eigenframe, (d, λ) of a model) must be the stream's *reference* sizes.
+
+    The reference is the sizes of the first message of the stream the service CONSUMES in seq
+    order (`admit`, called by `StageRuntime` for each part of a seq the joiner releases, just before
+    `process`), never of the first one that arrives: without authentication a forger may publish
+    first — a far-future seq, or a copy of a seq already done — and such a message is never consumed
+    (or only when its seq comes), so it cannot lock the real stream out. What is checked when:
+    * `check`, at receive time (before the joiner): the vehicle, and the sizes against the
+      reference once there is one — an early reject, so a wrong-size copy never takes the place of
+      the real message of its seq in the joiner (which keeps the first copy). It never sets the
+      reference.
+    * `admit`, at consume time: the first message consumed on a stream sets the reference, any
+      later one must match it; a mismatch raises `Invalid` naming the stream, seq, field and both
+      sizes, and the runtime skips the seq like any rejected one (diag `invalid`, skip marker).
+      Side inputs (not joined) are consumed as they arrive, so there arrival order is consume order.
+    * `admit_unordered`, for a consumer that keeps every message in arrival order without a joiner
+      (the recorder): the reference is the lowest seq admitted so far, the first one its file's
+      readers meet (they read in seq order); a message below it becomes the reference.
+    A restarted service starts with no reference and replays its inputs from seq 0, so the reference
+    is re-established from the stream's first message in seq order."""
 
     def __init__(self, vehicle: str):
         self.vehicle = vehicle
-        self.sizes: dict[str, tuple[int, ...]] = {}
+        self.sizes: dict[str, tuple[int, ...]] = {}  # per stream: the reference sizes ...
+        self.ref_seq: dict[str, int] = {}  # ... and the seq of the message they come from
 
     def check(self, stream: str, msg: Any) -> None:
+        """Receive time: the vehicle, and the sizes once the stream has a reference."""
         if getattr(msg, "vehicle", self.vehicle) != self.vehicle:
             raise Invalid(f"{stream}.vehicle={msg.vehicle!r} but this service serves {self.vehicle!r}")
+        self._compare(stream, msg, _signature(msg))
+
+    def admit(self, stream: str, msg: Any) -> None:
+        """Consume time (seq order): the first message consumed on `stream` sets its reference."""
         sig = _signature(msg)
-        if sig is None:
+        if sig is not None and stream not in self.sizes:
+            self.sizes[stream], self.ref_seq[stream] = sig[1], int(msg.seq)
             return
-        ref = self.sizes.setdefault(stream, sig)
-        if sig != ref:
-            raise Invalid(f"{stream} seq={msg.seq}: sizes {sig} but the stream has {ref}")
+        self._compare(stream, msg, sig)
+
+    def admit_unordered(self, stream: str, msg: Any) -> None:
+        """For a consumer without a joiner: the lowest seq admitted so far is the reference."""
+        sig = _signature(msg)
+        if sig is not None and int(msg.seq) < self.ref_seq.get(stream, 1 << 62):
+            self.sizes[stream], self.ref_seq[stream] = sig[1], int(msg.seq)
+            return
+        self._compare(stream, msg, sig)
+
+    def _compare(self, stream: str, msg: Any, sig: tuple[str, tuple[int, ...]] | None) -> None:
+        ref = None if sig is None else self.sizes.get(stream)
+        if sig is not None and ref is not None and sig[1] != ref:
+            what, sizes = sig
+            raise Invalid(
+                f"{stream} seq={msg.seq}: {what} {_show(sizes)}, but the stream's reference (seq "
+                f"{self.ref_seq[stream]}, its first message in seq order) has {_show(ref)}"
+            )

@@ -113,8 +113,8 @@ class CrossLocStage(StageLogic):
     def outputs(self) -> dict[str, str]:
         return {"loop": self.keys.loop, "belief": cross_key(self.keys, self.peer, "belief")}
 
-    def validate(self, stream: str, msg: Any) -> None:
-        (self.peer_guard if stream.startswith("peer_") else self.guard).check(stream, msg)
+    def guard_for(self, stream: str) -> VehicleGuard | None:
+        return self.peer_guard if stream.startswith("peer_") else self.guard
 
     def on_side(self, stream: str, msg: Any) -> list[tuple[str, Any]]:
         if stream == "peer_frame":

@@ -34,9 +34,6 @@ class EigenspaceStage(StageLogic):
     def outputs(self) -> dict[str, str]:
         return {"model": self.keys.eigen_model, "eigenframe": self.keys.eigen_frame}
 
-    def validate(self, stream: str, msg: Any) -> None:
-        self.guard.check(stream, msg)
-
     def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
         ef, model = self.eigenspace.step(parts["frame"].to_core(), parts["label"].to_core())
         out: list[tuple[str, Any]] = []

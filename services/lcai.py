@@ -129,9 +129,8 @@ class LcaiStage(StageLogic):
     def outputs(self) -> dict[str, str]:
         return {"config": self.keys.map_config}
 
-    def validate(self, stream: str, msg: Any) -> None:
-        if stream in ("frame", "label"):
-            self.guard.check(stream, msg)
+    def guard_for(self, stream: str) -> VehicleGuard | None:
+        return self.guard if stream in ("frame", "label") else None  # images: a UAV's; loops: filtered
 
     # ---- the chain (hot path: cheap, in seq order) -----------------------------------------------
     def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:

@@ -18,7 +18,13 @@ How much is validated: what the journal's readers need, nothing they do themselv
   stream (`VehicleGuard`: beams, λ, (d, λ)), because one recorded message that does not decode makes
   `read_messages`/`read_frames` refuse the whole file; the Foxglove scan/odometry channels need the
   decoded frame anyway. For the same reason (`read_frames` refuses two frames at one seq) a second,
-  different frame at a seq already written is rejected (`invalid`).
+  different frame at a seq already written is rejected (`invalid`). The recorder has no joiner (it
+  journals in arrival order), so the stages' rule "the sizes of the first message consumed in seq
+  order" reads here as its file's readers read it, in seq order: the reference is the lowest seq
+  journaled on the key (`VehicleGuard.admit_unordered`); a message below it becomes the reference.
+  A forged far-future message that arrives first is journaled next to the real stream (as the
+  file-less recorder keeps one) but no longer locks it out; a restarted recorder re-fetches from
+  seq 0 and starts over from the real stream's first message.
 * Without a file (only history queries, e.g. `hiermap bench pipeline`): no value checks; the
   consumers of a history reply decode and validate it like any live sample, so a payload with a
   well-formed header but bad arrays would be served and refused there; it is kept next to, never
@@ -124,10 +130,10 @@ class RecorderStage(StageLogic):
             rt.diag.received += 1
             if not key.startswith(self._uav_base):
                 try:
-                    if msg is not None:
-                        self.guard.check(key, msg)
-                    elif vehicle != self.guard.vehicle:
+                    if vehicle != self.guard.vehicle:
                         raise Invalid(f"{key}.vehicle={vehicle!r} but we serve {self.guard.vehicle!r}")
+                    if msg is not None:  # sizes against the lowest seq journaled (module docstring)
+                        self.guard.admit_unordered(key, msg)
                 except InputError as exc:
                     rt.diag.reject("invalid", str(exc), key)
                     return None

@@ -35,9 +35,6 @@ class SegmentationStage(StageLogic):
     def outputs(self) -> dict[str, str]:
         return {"label": self.keys.label}
 
-    def validate(self, stream: str, msg: Any) -> None:
-        self.guard.check(stream, msg)
-
     def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
         label = self.segmenter.step(parts["frame"].to_core())
         with trusted():  # our own output from the core: every consumer validates it when decoding

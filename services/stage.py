@@ -22,9 +22,15 @@ catch-up input from the producer's journal — joined inputs from the seq after 
 side inputs from 0 (their handlers drop duplicates) — and calls `StageLogic.resync` for custom
 subscriptions (ingest: beliefs and skip markers). Triggers are debounced by `RESYNC_DEBOUNCE_S`.
 
-Skip markers: a seq whose `process()` raises a `HiermapError` (e.g. `FrameRejected`) publishes a
-`Diagnostics` on `<p>/<v>/skip/<stage>` (journaled like any output), so the ingest can release the
-credit of a frame that will never get a belief.
+Input checks: at receive time the codec, the chain link of a joined input (a sample without one is
+not part of any chain: rejected), the stage guard's `check` (vehicle; sizes once known) and
+`StageLogic.validate`; at consume time, when the joiner releases a seq, the guard's `admit` (the first
+message consumed in seq order sets a stream's size reference: `VehicleGuard`, services/common.py).
+
+Skip markers: a seq whose parts the guard refuses at consume time, or whose `process()` raises a
+`HiermapError` (e.g. `FrameRejected`), publishes a `Diagnostics` on `<p>/<v>/skip/<stage>`
+(journaled like any output), so the ingest can release the credit of a frame that will never get a
+belief.
 
 Batching under back-pressure: the outputs of every seq released in one `_drain_ready` are staged
 (journaled at once, each with its chain link) and flushed at its end, so a stage that finds several
@@ -47,7 +53,7 @@ import zenoh
 from hiermap.errors import HiermapError, InputError
 from schemas import batch
 from services import wire
-from services.common import HopTrace
+from services.common import HopTrace, VehicleGuard
 from services.diag import Diag, diag_message
 from services.inbox import Inbox, Item, sample_items
 from services.join import SeqJoiner
@@ -95,6 +101,8 @@ class StageLogic:
     # waits this long before draining, so one wake-up takes a batch instead of one sample and the
     # process does not compete for the CPU at every sample of a frame (settings.batch_s overrides).
     batch_s: ClassVar[float] = 0.0
+    # The input guard (vehicle, fixed sizes; services/common.py), used by the runtime: None = none.
+    guard: VehicleGuard | None = None
 
     def inputs(self) -> dict[str, Input]:
         return {}
@@ -111,8 +119,17 @@ class StageLogic:
         """Extra release rule beyond "every required part is there" (e.g. an optional part)."""
         return True
 
+    def guard_for(self, stream: str) -> VehicleGuard | None:
+        """The guard of one input stream (default `self.guard`, None: unchecked). The runtime calls
+        its `check` when a message arrives (vehicle; sizes once the stream has a reference) and its
+        `admit` when the message is consumed: a joined part when the joiner releases its seq, just
+        before `process`, a side message just before `on_side`. So the size reference is the first
+        message consumed in seq order, never a forged one that merely arrived first."""
+        return self.guard
+
     def validate(self, stream: str, msg: Any) -> None:
-        """Raise InputError for a decodable message that this stage must not accept."""
+        """Raise InputError for a decodable message that this stage must not accept (checks of its
+        own, after the guard's `check`)."""
 
     def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
         return []
@@ -426,7 +443,17 @@ class StageRuntime:
         self.diag.received += 1
         try:
             msg = wire.decode(payload, encoding, spec.message)
+            if spec.joined and prev is None:
+                raise wire.Invalid(
+                    f"{stream} seq={msg.seq}: no chain link (the sample's attachment: the seq its producer "
+                    "published before on the key, -1 first); publish through services.journal.Output"
+                )
+            guard = self.logic.guard_for(stream)
+            if guard is not None:
+                guard.check(stream, msg)
             self.logic.validate(stream, msg)
+            if guard is not None and not spec.joined:
+                guard.admit(stream, msg)  # a side message is consumed now: arrival order is its order
         except wire.WrongSchema as exc:
             self.diag.reject("schema", str(exc), stream)
             return False
@@ -449,12 +476,7 @@ class StageRuntime:
         for seq, parts in self.joiner.pop_ready():
             if trace is not None:
                 trace.mark("p0", seq)
-            try:
-                outs = self.logic.process(seq, parts)
-            except HiermapError as exc:
-                self.diag.reject("stage", f"{type(exc).__name__}: {exc}", str(seq))
-                self._publish_skip(seq, parts, "stage")
-                outs = []
+            outs = self._process(seq, parts)
             if trace is not None:
                 trace.mark("p1", seq)
             self._publish_all(outs, flush=False)
@@ -465,6 +487,29 @@ class StageRuntime:
             if t0 is not None:
                 self.diag.latency_ms.append((time.monotonic() - t0) * 1e3)
         self.flush()
+
+    def _process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
+        """Admit the parts of a released seq (the guards' consume-time check: the first part consumed
+        on a stream sets its size reference) and run the stage on them. A seq that a guard or the
+        stage refuses is skipped: counted (`invalid` / `stage`) and a skip marker is published."""
+        guards = [(stream, msg, self.logic.guard_for(stream)) for stream, msg in parts.items()]
+        try:
+            for stream, msg, guard in guards:  # compare first, then set: a refused seq sets nothing
+                if guard is not None:
+                    guard.check(stream, msg)
+            for stream, msg, guard in guards:
+                if guard is not None:
+                    guard.admit(stream, msg)
+        except InputError as exc:
+            self.diag.reject("invalid", str(exc), stream)
+            self._publish_skip(seq, parts, "invalid")
+            return []
+        try:
+            return self.logic.process(seq, parts)
+        except HiermapError as exc:
+            self.diag.reject("stage", f"{type(exc).__name__}: {exc}", str(seq))
+            self._publish_skip(seq, parts, "stage")
+            return []
 
     def flush(self) -> None:
         """Send what the outputs staged (one sample or batch per key), skip markers last."""

@@ -78,7 +78,6 @@ class VerifyStage(StageLogic):
         return {"verification": self.keys.verify}
 
     def validate(self, stream: str, msg: Any) -> None:
-        self.guard.check(stream, msg)
         if stream == "belief":
             self.belief_seq = max(self.belief_seq, int(msg.seq))
 

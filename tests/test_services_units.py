@@ -3,9 +3,12 @@ checks, selector parameters, size guards; and one-line CLI errors."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -15,6 +18,8 @@ from services.common import VehicleGuard
 from services.join import JoinOverflow, SeqJoiner
 from services.settings import ServiceSettings, load_settings
 from services.stage import parse_range
+
+REC = str(Path(__file__).resolve().parents[1] / "recordings" / "aces.mcap")
 
 
 def test_joiner_releases_in_seq_order_whatever_the_arrival_order() -> None:
@@ -117,20 +122,102 @@ def test_wire_rejects_wrong_schema_and_version_before_parsing() -> None:
         wire.decode(b"junk", codec.encoding_string(m.Label), m.Label)
 
 
-def test_guard_rejects_other_vehicles_and_changed_sizes() -> None:
+def _frame(seq: int, beams: int, vehicle: str = "ugv1") -> Any:
+    f = type("Frame", (), {})()  # the guard reads the class name, vehicle, seq and the array sizes
+    f.__dict__.update(vehicle=vehicle, seq=seq, ranges_m=np.zeros(beams))
+    return f
+
+
+def test_guard_takes_its_size_reference_from_the_first_message_consumed() -> None:
     from types import SimpleNamespace as NS
 
     g = VehicleGuard("ugv1")
-    frame = type("Frame", (), {})
-    f1 = frame()
-    f1.__dict__.update(vehicle="ugv1", seq=1, ranges_m=np.zeros(180))
-    g.check("frame", f1)
-    f2 = frame()
-    f2.__dict__.update(vehicle="ugv1", seq=2, ranges_m=np.zeros(90))
-    with pytest.raises(InputError, match=r"sizes \(90,\).*\(180,\)"):
-        g.check("frame", f2)
+    forged = _frame(10**6, 90)
+    g.check("frame", forged)  # received first: no reference yet, and receiving never sets one
+    g.check("frame", _frame(0, 180))
+    g.admit("frame", _frame(0, 180))  # consumed first in seq order: the reference
+    with pytest.raises(InputError, match=r"frame seq=1000000: ranges_m gives beams 90, .*\(seq 0, .*has 180"):
+        g.admit("frame", forged)  # if ever consumed
+    with pytest.raises(InputError, match="beams 90"):
+        g.check("frame", _frame(7, 90))  # once known, a wrong size is refused at receive time too
+    g.admit("frame", _frame(1, 180))
     with pytest.raises(InputError, match="ugv9"):
         g.check("label", NS(vehicle="ugv9", seq=1))
+    model = type("EigenModel", (), {})()
+    model.__dict__.update(vehicle="ugv1", seq=22, mean=np.zeros(64), basis=np.zeros((64, 12)))
+    g.admit("model", model)
+    model.__dict__.update(seq=100, mean=np.zeros(62), basis=np.zeros((62, 12)))
+    with pytest.raises(InputError, match=r"model seq=100: mean/basis give \(d, λ\) \(62, 12\).*\(64, 12\)"):
+        g.admit("model", model)
+    # without a joiner (the recorder): the lowest seq held is the reference, a lower one replaces it
+    r = VehicleGuard("ugv1")
+    r.admit_unordered("frame", forged)
+    r.admit_unordered("frame", _frame(0, 180))
+    r.admit_unordered("frame", _frame(1, 180))
+    with pytest.raises(InputError, match=r"seq=5: ranges_m gives beams 90, .*\(seq 0,"):
+        r.admit_unordered("frame", _frame(5, 90))
+
+
+class _Sent:
+    """Stands in for a runtime `Output`: what was staged or put, per seq."""
+
+    def __init__(self) -> None:
+        self.seqs: list[int] = []
+        self.payloads: list[tuple[bytes, str]] = []
+
+    def stage(self, seq: int, payload: bytes, encoding: str) -> None:
+        self.seqs.append(seq)
+        self.payloads.append((payload, encoding))
+
+    put = stage
+
+    def flush(self) -> None:
+        pass
+
+
+def test_a_forged_first_frame_neither_sets_the_size_reference_nor_locks_the_stream_out() -> None:
+    """The segmentation stage's runtime (no network: `_accept` and `_drain_ready` fed directly) gets,
+    before the real replay, forged 90-beam frames: one at a far-future seq with a plausible chain link
+    (never consumed), one without a link (refused on receipt: not part of any chain), one at seq 5
+    (consumed when seq 5 comes: refused there, seq 5 skipped with a marker, the real copy of seq 5
+    having been dropped as a second copy). The labels are the in-process Segmenter's on the real
+    frames without seq 5."""
+    from hiermap.segmentation import Segmenter
+    from schemas import messages as m
+    from schemas.keys import Keys
+    from schemas.recording import read_frames
+    from services import wire
+    from services.segmentation import SegmentationStage
+    from services.stage import StageRuntime
+
+    frames = list(read_frames(REC))[:12]
+    settings = ServiceSettings()
+    runtime = StageRuntime(SegmentationStage(settings, Keys()), settings, Keys())
+    labels, skips = _Sent(), _Sent()
+    runtime.outputs, runtime.skip_output = {"label": labels, "skip": skips}, skips
+
+    def item(f: Any, prev: int | None, beams: int | None = None) -> tuple:
+        msg = m.Frame.from_core(f)
+        if beams is not None:
+            msg = msg.model_copy(update={"ranges_m": msg.ranges_m[:beams]})
+        return ("frame", *wire.encode(msg), prev, 0.0)
+
+    far = dataclasses.replace(frames[0], seq=10**6)
+    forged = [item(far, 10**6 - 1, 90), item(far, None, 90), item(frames[5], 4, 90)]
+    for it in forged:
+        runtime._accept(it)
+    runtime._drain_ready()
+    assert labels.seqs == [] and runtime.diag.rejected == {"invalid": 1}  # the link-less one
+    for f in frames:
+        runtime._accept(item(f, f.seq - 1))
+        runtime._drain_ready()
+    segmenter = Segmenter()
+    want = [m.Label.from_core(segmenter.step(f)) for f in frames if f.seq != 5]
+    got = [wire.decode(p, e, m.Label) for p, e in labels.payloads]
+    assert got == want and labels.seqs == [f.seq for f in frames if f.seq != 5]
+    assert skips.seqs == [5] and runtime.diag.rejected == {"invalid": 2}
+    assert runtime.logic.guard.sizes == {"frame": (180,)} and runtime.logic.guard.ref_seq == {"frame": 0}
+    assert list(runtime.joiner.pending) == [10**6]  # held, never consumed: it changed nothing
 
 
 @pytest.mark.parametrize(
@@ -162,7 +249,6 @@ def test_cli_help_teaches() -> None:
 def test_the_wire_carries_every_field_the_stages_pass_each_other() -> None:
     """The distributed outputs can only equal the offline ones if every core field a stage hands to
     the next survives `from_core` → codec → `to_core` (a field the wire drops changes the result)."""
-    import dataclasses
     from pathlib import Path
 
     from hiermap.pipeline import HierMapper
@@ -277,15 +363,17 @@ def test_verify_stage_adapter_equals_the_pipeline_and_stays_quiet_when_disabled(
     for f, o in zip(frames, outs, strict=True):
         parts = {"frame": m.Frame.from_core(f), "label": m.Label.from_core(o.label),
                  "belief": m.Belief.from_core(o.belief)}
-        for stream, msg in parts.items():
+        for stream, msg in parts.items():  # what the runtime does on receipt, then when consumed
+            stage.guard_for(stream).check(stream, msg)
             stage.validate(stream, msg)
+            stage.guard_for(stream).admit(stream, msg)
         got += stage.process(f.seq, parts)
         assert quiet.process(f.seq, parts) == []
     assert got == [("verification", m.Verification.from_core(o.verification)) for o in outs]
     assert stage.verified == sum(o.verification.node_id >= 0 for o in outs) > 0
     assert stage.belief_seq == frames[-1].seq and quiet.enabled is False
     with pytest.raises(InputError, match="ugv9"):  # another vehicle's belief
-        stage.validate("belief", m.Belief.from_core(outs[0].belief, vehicle="ugv9"))
+        stage.guard_for("belief").check("belief", m.Belief.from_core(outs[0].belief, vehicle="ugv9"))
 
 
 def test_hop_trace_is_off_by_default_and_dumps_its_events(tmp_path, monkeypatch) -> None:
