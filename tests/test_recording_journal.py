@@ -174,6 +174,32 @@ def test_with_a_file_the_values_are_checked_too(offline_run: Path, tmp_path: Pat
             assert held[3][0][0] == payload and len(held[3]) == 3 and len(held[LIMIT]) == 1
 
 
+def test_a_forged_first_frame_does_not_lock_the_recorder_out(offline_run: Path, tmp_path: Path) -> None:
+    """The recorder has no joiner: its size reference is the lowest seq journaled. A forged frame
+    with another beam count at a far-future seq, received before the real stream, is journaled next
+    to it (it came first and nothing is below it) but the real frames all are too, and once they
+    are, a wrong-size frame at any seq is refused."""
+    msgs = codec_messages(offline_run)
+    frames = [codec.decode(p, m.Frame) for k, p, _e, _s in msgs if k == FRAME]
+    enc = codec.encoding_string(m.Frame)
+    far = codec.encode(frames[3].model_copy(update={"seq": 10**6, "ranges_m": frames[3].ranges_m[:90]}))
+    late = codec.encode(frames[3].model_copy(update={"seq": LIMIT + 5, "ranges_m": frames[3].ranges_m[:90]}))
+    out = tmp_path / "rec.mcap"
+    stage = recorder(out)
+    assert stage.ingest(FRAME, far, enc) == 10**6
+    for key, payload, encoding, _seq in msgs:
+        stage.ingest(key, payload, encoding)
+    assert stage.ingest(FRAME, late, enc) is None
+    assert dict(stage.runtime.diag.rejected) == {"invalid": 1}
+    stage.close()
+    assert [f.seq for f in read_frames(out)] == [*range(LIMIT), 10**6]
+    assert frame_bytes(out) == [p for k, p, _e, _s in msgs if k == FRAME] + [far]
+
+
+def frame_bytes(path: Path) -> list[bytes]:
+    return [r[3] for r in sorted(channels(path)[FRAME][1], key=lambda r: codec.decode(r[3], m.Frame).seq)]
+
+
 def test_peek_reads_the_header_scalars_of_every_message_kind(offline_run: Path) -> None:
     seen = set()
     for _key, payload, _enc, _seq in codec_messages(offline_run):
