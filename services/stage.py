@@ -443,14 +443,14 @@ class StageRuntime:
         self.diag.received += 1
         try:
             msg = wire.decode(payload, encoding, spec.message)
-            if spec.joined and prev is None:
+            guard = self.logic.guard_for(stream)
+            if guard is not None:
+                guard.check(stream, msg)
+            if spec.joined and prev is None:  # such a part would be released whatever came before it
                 raise wire.Invalid(
                     f"{stream} seq={msg.seq}: no chain link (the sample's attachment: the seq its producer "
                     "published before on the key, -1 first); publish through services.journal.Output"
                 )
-            guard = self.logic.guard_for(stream)
-            if guard is not None:
-                guard.check(stream, msg)
             self.logic.validate(stream, msg)
             if guard is not None and not spec.joined:
                 guard.admit(stream, msg)  # a side message is consumed now: arrival order is its order
@@ -490,20 +490,29 @@ class StageRuntime:
 
     def _process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
         """Admit the parts of a released seq (the guards' consume-time check: the first part consumed
-        on a stream sets its size reference) and run the stage on them. A seq that a guard or the
-        stage refuses is skipped: counted (`invalid` / `stage`) and a skip marker is published."""
-        guards = [(stream, msg, self.logic.guard_for(stream)) for stream, msg in parts.items()]
-        try:
-            for stream, msg, guard in guards:  # compare first, then set: a refused seq sets nothing
+        on a stream sets its size reference) and run the stage on them. A refused part is counted
+        (`invalid`); an optional one (outside `required`, e.g. bayes' model) is dropped and the seq
+        runs without it if the `ready` rule still holds, else the seq is skipped — as is a seq whose
+        `process` raises a `HiermapError` (`stage`) — and a skip marker is published."""
+        guards = {stream: self.logic.guard_for(stream) for stream in parts}
+        refused = set()
+        for stream, msg in parts.items():  # compare first, then set: a skipped seq sets nothing
+            guard = guards[stream]
+            try:
                 if guard is not None:
                     guard.check(stream, msg)
-            for stream, msg, guard in guards:
-                if guard is not None:
-                    guard.admit(stream, msg)
-        except InputError as exc:
-            self.diag.reject("invalid", str(exc), stream)
-            self._publish_skip(seq, parts, "invalid")
-            return []
+            except InputError as exc:
+                self.diag.reject("invalid", str(exc), stream)
+                refused.add(stream)
+        if refused:
+            parts = {stream: msg for stream, msg in parts.items() if stream not in refused}
+            if refused & set(self.joiner.required) or not self.logic.ready(seq, parts):
+                self._publish_skip(seq, parts, "invalid")
+                return []
+        for stream, msg in parts.items():
+            guard = guards[stream]
+            if guard is not None:
+                guard.admit(stream, msg)
         try:
             return self.logic.process(seq, parts)
         except HiermapError as exc:

@@ -220,6 +220,61 @@ def test_a_forged_first_frame_neither_sets_the_size_reference_nor_locks_the_stre
     assert list(runtime.joiner.pending) == [10**6]  # held, never consumed: it changed nothing
 
 
+def _eig(seq: int, lam: int) -> Any:
+    e = type("EigenFrame", (), {})()
+    e.__dict__.update(vehicle="ugv1", seq=seq, w=np.zeros(lam))
+    return e
+
+
+def _model(seq: int, d: int) -> Any:
+    mo = type("EigenModel", (), {})()
+    mo.__dict__.update(vehicle="ugv1", seq=seq, mean=np.zeros(d), basis=np.zeros((d, 12)))
+    return mo
+
+
+def test_a_refused_optional_part_is_dropped_unless_its_seq_needs_it() -> None:
+    """bayes-like joiner (eigenframe required, model optional; seq 3 is a rebuild that needs its
+    model): a forged model of another d at seq 2 is dropped at consume time and seq 2 runs without
+    it; the forged one at the rebuild seq 3 has taken the real one's place (the joiner keeps the
+    first copy), so seq 3 is skipped with a marker; a forged eigenframe of another λ at seq 5
+    (required) skips seq 5."""
+    from schemas.keys import Keys
+    from services.stage import StageLogic, StageRuntime
+
+    class Probe(StageLogic):
+        name = "probe"
+
+        def __init__(self) -> None:
+            self.guard = VehicleGuard("ugv1")
+            self.seen: list[tuple[int, list[str]]] = []
+
+        def required(self) -> tuple[str, ...]:
+            return ("eigenframe",)
+
+        def ready(self, seq: int, parts: dict[str, Any]) -> bool:
+            return seq != 3 or "model" in parts
+
+        def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
+            self.seen.append((seq, sorted(parts)))
+            return []
+
+    settings = ServiceSettings()
+    runtime = StageRuntime(Probe(), settings, Keys())
+    skips = _Sent()
+    runtime.outputs, runtime.skip_output = {"skip": skips}, skips
+    j = runtime.joiner
+    for seq, model in ((1, _model(1, 64)), (2, _model(2, 62)), (3, _model(3, 62))):
+        j.add("model", seq, model, seq - 1)
+    assert not j.add("model", 3, _model(3, 64), 2)  # the real copy comes second: dropped
+    for seq in range(7):
+        j.add("eigenframe", seq, _eig(seq, 40 if seq == 5 else 12), seq - 1)
+    runtime._drain_ready()
+    assert runtime.logic.seen == [(0, ["eigenframe"]), (1, ["eigenframe", "model"]), (2, ["eigenframe"]),
+                                  (4, ["eigenframe"]), (6, ["eigenframe"])]
+    assert skips.seqs == [3, 5] and runtime.diag.rejected == {"invalid": 3}
+    assert runtime.logic.guard.sizes == {"eigenframe": (12,), "model": (64, 12)}
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
