@@ -226,7 +226,27 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
     limit = 150
     out = tmp_path / "dist.mcap"
     ref = offline_reference(REC, limit)
+    far = 10**6
     with start_system(["ugv1"], log_dir=tmp_path / "logs", extra=recorder_args(out)) as system:
+        # forged FIRST messages on the frame key, before the real replay: a 90-beam frame at a
+        # far-future seq with a plausible chain link (every joiner holds it, none ever consumes it, so
+        # it must not become the size reference: before, it did and every real frame was refused),
+        # and one without a link (refused on receipt). Sent and received before the ingest starts.
+        s, obs = system.session, system.observer
+        first = m.Frame.model_validate(ref_frame(0))
+        forged = first.model_copy(update={"seq": far, "ranges_m": first.ranges_m[:90]})
+        enc_frame = codec.encoding_string(m.Frame)
+        s.put("hiermap/ugv1/frame", codec.encode(forged), encoding=enc_frame,
+              attachment=str(far - 1).encode(), congestion_control=BLOCK)
+        s.put("hiermap/ugv1/frame", codec.encode(forged.model_copy(update={"seq": far + 1})),
+              encoding=enc_frame, congestion_control=BLOCK)
+        frame_consumers = ("segmentation", "eigenspace", "verify", "lcai", "recorder")
+        obs.wait_for(
+            lambda: all(obs.counter(f"ugv1/{n}", "received", 0) >= 2 for n in frame_consumers),
+            30,
+            "the forged frames received",
+            system.group.check,
+        )
         system.start_service(
             "ingest",
             "ugv1",
@@ -243,10 +263,12 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
                 ",".join(PIPELINE),
             ],
         )
-        # past the first real model (and eigenframe): the size guards take their reference from a
-        # stream's first message, so a forged wrong-size model must not be the first one bayes sees
+        # past the first real model (and eigenframe): the stages' guards take a stream's size
+        # reference from the first message they consume in seq order, so for them a forged model
+        # arriving first would be harmless; the recorder has no joiner and keeps a forged message that
+        # arrives before any real one of its key (next to the real stream, services/recorder.py),
+        # which would then show in the recorded eigen/model stream
         wait_belief(system, max(20, int(ref["eigen/model"][0].seq) + 1))
-        s = system.session
         future = 100  # a seq not yet processed: a bad message must not take the real one's place
         frame, label = m.Frame.model_validate(ref_frame(future)), ref["label"][future]
         eig, model = ref["eigen/frame"][future], ref["eigen/model"][-1]
@@ -330,7 +352,13 @@ def test_bad_payloads_are_rejected_and_outputs_stay_clean(tmp_path, offline_refe
                    for k, e in status.items() if e["diag"]}
         assert {n: batches[n] for n in want} == want
         assert all(e["alive"] for k, e in status.items() if k != "ugv1/uav")
+        for name in ("segmentation", "eigenspace", "verify", "lcai"):  # the forged far frame: held
+            counters = status[f"ugv1/{name}"]["diag"].counters
+            assert (counters["waiting_seq"], counters["pending"]) == (far, 1), name
     assert diff_outputs(ref, recorded_messages(str(out))) == []
+    from schemas.recording import read_frames
+
+    assert [f.seq for f in read_frames(out)] == [*range(limit), far, far + 1]  # next to, not instead of
 
 
 def ref_frame(seq: int) -> dict:
