@@ -181,7 +181,8 @@ def test_a_forged_first_frame_neither_sets_the_size_reference_nor_locks_the_stre
     (never consumed), one without a link (refused on receipt: not part of any chain), one at seq 5
     (consumed when seq 5 comes: refused there, seq 5 skipped with a marker, the real copy of seq 5
     having been dropped as a second copy). The labels are the in-process Segmenter's on the real
-    frames without seq 5."""
+    frames without seq 5, and a restarted process that catches up on the same history gives them
+    again."""
     from hiermap.segmentation import Segmenter
     from schemas import messages as m
     from schemas.keys import Keys
@@ -218,6 +219,18 @@ def test_a_forged_first_frame_neither_sets_the_size_reference_nor_locks_the_stre
     assert skips.seqs == [5] and runtime.diag.rejected == {"invalid": 2}
     assert runtime.logic.guard.sizes == {"frame": (180,)} and runtime.logic.guard.ref_seq == {"frame": 0}
     assert list(runtime.joiner.pending) == [10**6]  # held, never consumed: it changed nothing
+    # a restart (kill -9): a fresh process catches up, every message of the history fed before the
+    # first drain (`_catch_up`), here newest first with the forged ones among them: the reference is
+    # re-established from seq 0, the same labels come out
+    again = StageRuntime(SegmentationStage(settings, Keys()), settings, Keys())
+    labels2, skips2 = _Sent(), _Sent()
+    again.outputs, again.skip_output = {"label": labels2, "skip": skips2}, skips2
+    history = [item(f, f.seq - 1) for f in frames]
+    for it in [*history[::-1][:6], *forged, *history[::-1][6:]]:
+        again._accept(it)
+    again._drain_ready()
+    assert labels2.payloads == labels.payloads and skips2.seqs == [5]
+    assert again.logic.guard.ref_seq == {"frame": 0}
 
 
 def _eig(seq: int, lam: int) -> Any:
