@@ -22,8 +22,8 @@ catch-up input from the producer's journal — joined inputs from the seq after 
 side inputs from 0 (their handlers drop duplicates) — and calls `StageLogic.resync` for custom
 subscriptions (ingest: beliefs and skip markers). Triggers are debounced by `RESYNC_DEBOUNCE_S`.
 
-Input checks: at receive time the codec, the chain link of a joined input (a sample without one is
-not part of any chain: rejected), the stage guard's `check` (vehicle; sizes once known) and
+Input checks: at receive time the codec, the stage guard's `check` (vehicle; sizes once known), the
+chain link of a joined input (a sample without one is no part of any chain: rejected) and
 `StageLogic.validate`; at consume time, when the joiner releases a seq, the guard's `admit` (the first
 message consumed in seq order sets a stream's size reference: `VehicleGuard`, services/common.py).
 
@@ -495,7 +495,7 @@ class StageRuntime:
         runs without it if the `ready` rule still holds, else the seq is skipped — as is a seq whose
         `process` raises a `HiermapError` (`stage`) — and a skip marker is published."""
         guards = {stream: self.logic.guard_for(stream) for stream in parts}
-        refused = set()
+        refused: set[str] = set()
         for stream, msg in parts.items():  # compare first, then set: a skipped seq sets nothing
             guard = guards[stream]
             try:
