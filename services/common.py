@@ -118,6 +118,16 @@ class VehicleGuard:
             raise Invalid(f"{stream}.vehicle={msg.vehicle!r} but this service serves {self.vehicle!r}")
         self._compare(stream, msg, _signature(msg))
 
+    def compare(self, stream: str, msg: Any) -> bool:
+        """Consume time, before `admit`: the sizes against the reference (raises `Invalid`); False
+        when `stream` has no reference yet (the caller then admits the message: one signature per
+        message in the common case, where the reference is set)."""
+        sig = _signature(msg)
+        if sig is not None and stream not in self.sizes:
+            return False
+        self._compare(stream, msg, sig)
+        return True
+
     def admit(self, stream: str, msg: Any) -> None:
         """Consume time (seq order): the first message consumed on `stream` sets its reference."""
         sig = _signature(msg)

@@ -494,13 +494,15 @@ class StageRuntime:
         (`invalid`); an optional one (outside `required`, e.g. bayes' model) is dropped and the seq
         runs without it if the `ready` rule still holds, else the seq is skipped — as is a seq whose
         `process` raises a `HiermapError` (`stage`) — and a skip marker is published."""
-        guards = {stream: self.logic.guard_for(stream) for stream in parts}
+        unset: list[tuple[VehicleGuard, str, Any]] = []  # parts of streams with no reference yet
         refused: set[str] = set()
         for stream, msg in parts.items():  # compare first, then set: a skipped seq sets nothing
-            guard = guards[stream]
+            guard = self.logic.guard_for(stream)
+            if guard is None:
+                continue
             try:
-                if guard is not None:
-                    guard.check(stream, msg)
+                if not guard.compare(stream, msg):
+                    unset.append((guard, stream, msg))
             except InputError as exc:
                 self.diag.reject("invalid", str(exc), stream)
                 refused.add(stream)
@@ -509,9 +511,8 @@ class StageRuntime:
             if refused & set(self.joiner.required) or not self.logic.ready(seq, parts):
                 self._publish_skip(seq, parts, "invalid")
                 return []
-        for stream, msg in parts.items():
-            guard = guards[stream]
-            if guard is not None:
+        for guard, stream, msg in unset:
+            if stream in parts:
                 guard.admit(stream, msg)
         try:
             return self.logic.process(seq, parts)
