@@ -72,7 +72,7 @@ def load_lcai_configs(path: str | None) -> tuple[Any, Any]:
 
 class LcaiStage(StageLogic):
     name = "lcai"
-    batch_s = 0.02  # off the frame -> belief path: one wake-up per batch (services/stage.py)
+    batch_s = 0.1  # off the frame -> belief path: one wake-up per batch (services/stage.py)
 
     def __init__(self, settings: ServiceSettings, keys: Any):
         self.keys = keys

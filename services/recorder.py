@@ -66,7 +66,7 @@ class RecorderSettings(ServiceSettings):
 
 class RecorderStage(StageLogic):
     name = "recorder"
-    batch_s = 0.02  # off the frame -> belief path: one wake-up per batch (services/stage.py)
+    batch_s = 0.1  # off the frame -> belief path: one wake-up per batch (services/stage.py)
 
     def __init__(self, settings: RecorderSettings, keys: Any):
         self.settings = settings

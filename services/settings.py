@@ -37,7 +37,7 @@ class ServiceSettings(BaseSettings):
         ge=0,
         le=1,
         description="After a wake-up, wait this long before draining the inbox, so one wake-up takes a "
-        "batch (default: 0.02 s for recorder and lcai, off the frame path; 0 elsewhere).",
+        "batch (default: 0.1 s for recorder and lcai, off the frame path; 0 elsewhere).",
     )
 
     batch_max: int = Field(
