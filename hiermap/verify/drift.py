@@ -37,22 +37,29 @@ from __future__ import annotations
 import copy
 
 import numpy as np
-import scipy.linalg
 
 from hiermap.se2 import wrap_angle
+from hiermap.verify.drift_info import DenseInformation, SparseInformation
 
 _GAUGE_INFO = 1e8  # information of the E_0 = 0 prior (the drift is only defined up to a constant)
+SOLVERS = ("sparse", "dense")
 
 
 class HeadingDrift:
-    """Online estimate of the odometric heading drift E(s) (rad) along the odometric travel s (m)."""
+    """Online estimate of the odometric heading drift E(s) (rad) along the odometric travel s (m).
+
+    solver: "sparse" (default; `hiermap.verify.drift_info.SparseInformation`) or "dense" (the former
+    dense Cholesky, the reference the tests and the bench compare against; same numbers to round-off).
+    """
 
     def __init__(self, knot_m: float = 10.0, rate_prior_rad_per_m: float = 0.05,
                  drift_walk_rad_per_sqrt_m: float = 0.04, rate_walk: float = 0.0001,
                  meas_std_rad: float = 0.1, gate_sigmas: float = 3.0, max_std_rad: float = 1.0,
-                 gate_max_rad: float = 0.8) -> None:
+                 gate_max_rad: float = 0.8, solver: str = "sparse") -> None:
         if not (knot_m > 0 and rate_prior_rad_per_m > 0 and meas_std_rad > 0):
             raise ValueError("knot_m, rate_prior_rad_per_m and meas_std_rad must be > 0")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver={solver!r}: use one of {SOLVERS}")
         self.knot_m = float(knot_m)
         self.q_e = float(drift_walk_rad_per_sqrt_m) ** 2  # rad² per m
         self.q_r = float(rate_walk) ** 2  # (rad/m)² per m
@@ -61,71 +68,70 @@ class HeadingDrift:
         self.max_std_rad = float(max_std_rad)
         self.gate_max_rad = float(gate_max_rad)
         self._n = 0  # knots
-        self._H = np.zeros((0, 0))
-        self._b = np.zeros(0)
+        self._info = SparseInformation() if solver == "sparse" else DenseInformation()  # H (2K × 2K)
+        self._b = np.zeros(64)  # information vector, the first 2K entries used
         self._r0_info = 1.0 / float(rate_prior_rad_per_m) ** 2
-        self._factor: tuple[np.ndarray, bool] | None = None
         self._mean = np.zeros(0)
+        self._fresh = False  # _mean solves the current H, b
         self.n_measurements = 0  # accepted
         self.n_refused = 0
         self._grow(2)
 
     # -- model ---------------------------------------------------------------------------------------
     def _grow(self, n_knots: int) -> None:
-        """Extend the knot grid to n_knots knots (prior rows for the new segments)."""
+        """Extend the knot grid to n_knots knots (prior blocks for the new segments)."""
         if n_knots <= self._n:
             return
         size = 2 * n_knots
-        H = np.zeros((size, size))
-        H[: 2 * self._n, : 2 * self._n] = self._H
-        b = np.zeros(size)
-        b[: 2 * self._n] = self._b
+        self._info.resize(size)
+        if size > len(self._b):
+            self._b = np.concatenate([self._b, np.zeros(max(size, 2 * len(self._b)) - len(self._b))])
         if self._n == 0:
-            H[0, 0] += _GAUGE_INFO
-            H[1, 1] += self._r0_info
+            self._info.add_block(np.array([0, 1]), np.diag([_GAUGE_INFO, self._r0_info]))
         d = self.knot_m
         w_e, w_r = 1.0 / (self.q_e * d), 1.0 / (self.q_r * d)
+        c = np.array([1.0, -1.0, -d])  # E_{k+1} − E_k − r_k·Δ
+        walk_e = w_e * np.outer(c, c)
+        walk_r = np.array([[w_r, -w_r], [-w_r, w_r]])  # r_{k+1} − r_k
         for k in range(max(0, self._n - 1), n_knots - 1):
-            e0, r0, e1, r1 = 2 * k, 2 * k + 1, 2 * k + 2, 2 * k + 3
-            c = np.zeros(size)
-            c[[e1, e0, r0]] = (1.0, -1.0, -d)  # E_{k+1} − E_k − r_k·Δ
-            H += w_e * np.outer(c, c)
-            H[r1, r1] += w_r
-            H[r0, r0] += w_r
-            H[r0, r1] -= w_r
-            H[r1, r0] -= w_r
-        self._H, self._b, self._n = H, b, n_knots
-        self._factor = None
+            self._info.add_block(np.array([2 * k + 2, 2 * k, 2 * k + 1]), walk_e)
+            self._info.add_block(np.array([2 * k + 1, 2 * k + 3]), walk_r)
+        self._n = n_knots
+        self._fresh = False
 
-    def _rows(self, s_now_m: float, s_then_m: np.ndarray) -> np.ndarray:
-        """(n, 2K) rows c with c·x = E(s_now) − E(s_then) (E linear between knots)."""
+    def _coeffs(self, s_now_m: float, s_then_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Indices (n, 4) and coefficients (n, 4) of the rows c with c·x = E(s_now) − E(s_then) for
+        stored travels s_then_m (n,) m (E linear between knots; an index may repeat in a row)."""
         s_then = np.atleast_1d(np.asarray(s_then_m, np.float64))
         need = int(np.floor(max(float(s_now_m), float(s_then.max(initial=0.0)), 0.0) / self.knot_m)) + 2
         self._grow(need)
-        C = np.zeros((len(s_then), 2 * self._n))
-        for s, sign in ((np.full(len(s_then), float(s_now_m)), 1.0), (s_then, -1.0)):
+        idx, val = np.zeros((len(s_then), 4), np.int64), np.zeros((len(s_then), 4))
+        for col, s, sign in ((0, np.full(len(s_then), float(s_now_m)), 1.0), (2, s_then, -1.0)):
             u = np.maximum(s, 0.0) / self.knot_m
             k = np.floor(u).astype(np.int64)
             a = u - k
-            rows = np.arange(len(s_then))
-            np.add.at(C, (rows, 2 * k), sign * (1.0 - a))
-            np.add.at(C, (rows, 2 * k + 2), sign * a)
-        return C
+            idx[:, col], idx[:, col + 1] = 2 * k, 2 * k + 2
+            val[:, col], val[:, col + 1] = sign * (1.0 - a), sign * a
+        return idx, val
 
     def _solve(self) -> None:
-        if self._factor is None:
-            self._factor = scipy.linalg.cho_factor(self._H, lower=True, check_finite=False)
-            self._mean = scipy.linalg.cho_solve(self._factor, self._b, check_finite=False)
+        if not self._fresh:
+            self._mean = self._info.solve(self._b[: 2 * self._n])
+            self._fresh = True
 
     # -- public --------------------------------------------------------------------------------------
     def predict(self, s_now_m: float, s_then_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean (n,) and std (n,) in radians of E(s_now) − E(s_then) for stored travels s_then (n,) m:
-        the odometric heading change between the two frames minus this is the drift-corrected one."""
-        C = self._rows(s_now_m, s_then_m)
+        the odometric heading change between the two frames minus this is the drift-corrected one.
+        Cost: one solve with the factor per call (n right-hand sides), O(n·K) with the sparse solver."""
+        idx, val = self._coeffs(s_now_m, s_then_m)
         self._solve()
-        assert self._factor is not None
-        mean = C @ self._mean
-        var = np.einsum("ij,ji->i", C, scipy.linalg.cho_solve(self._factor, C.T, check_finite=False))
+        rows = np.arange(len(idx))
+        mean = (val * self._mean[idx]).sum(axis=1)
+        Ct = np.zeros((2 * self._n, len(idx)))
+        np.add.at(Ct, (idx, rows[:, None]), val)
+        X = self._info.solve(Ct).reshape(2 * self._n, len(idx))
+        var = (val * X[idx, rows[:, None]]).sum(axis=1)
         return mean, np.sqrt(np.maximum(var, 0.0))
 
     def drift_at(self, s_m: np.ndarray) -> np.ndarray:
@@ -152,10 +158,13 @@ class HeadingDrift:
     def add_unwrapped(self, s_now_m: float, s_then_m: float, drift_rad: float) -> None:
         """Add one measurement of E(s_now) − E(s_then) = drift_rad (rad, its 2π branch already chosen,
         e.g. by `hiermap.verify.passes`), without the gate."""
-        c = self._rows(s_now_m, np.array([s_then_m]))[0]
-        self._H += np.outer(c, c) / self.meas_var
-        self._b += c * (float(drift_rad) / self.meas_var)
-        self._factor = None
+        idx, val = self._coeffs(s_now_m, np.array([s_then_m]))
+        u, inv = np.unique(idx[0], return_inverse=True)
+        c = np.zeros(len(u))
+        np.add.at(c, inv, val[0])  # a knot shared by both ends: its two coefficients summed
+        self._info.add_block(u, np.outer(c, c) / self.meas_var)
+        self._b[u] += c * (float(drift_rad) / self.meas_var)
+        self._fresh = False
         self.n_measurements += 1
 
 
