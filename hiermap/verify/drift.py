@@ -43,6 +43,7 @@ from hiermap.verify.drift_info import DenseInformation, SparseInformation
 
 _GAUGE_INFO = 1e8  # information of the E_0 = 0 prior (the drift is only defined up to a constant)
 SOLVERS = ("sparse", "dense")
+_CACHED_COLUMNS = 64  # columns of Σ kept between changes of H (at 100 km, 160 kB each)
 
 
 class HeadingDrift:
@@ -73,6 +74,7 @@ class HeadingDrift:
         self._r0_info = 1.0 / float(rate_prior_rad_per_m) ** 2
         self._mean = np.zeros(0)
         self._fresh = False  # _mean solves the current H, b
+        self._cols: dict[int, np.ndarray] = {}  # unknown -> its column of Σ = H⁻¹ (2K,), while fresh
         self.n_measurements = 0  # accepted
         self.n_refused = 0
         self._grow(2)
@@ -117,21 +119,37 @@ class HeadingDrift:
     def _solve(self) -> None:
         if not self._fresh:
             self._mean = self._info.solve(self._b[: 2 * self._n])
+            self._cols = {}
             self._fresh = True
+
+    def _covariance(self, idx: np.ndarray) -> np.ndarray:
+        """Σ = H⁻¹ restricted to the sorted distinct unknowns idx (u,): (u, u), from cached columns of
+        Σ (one solve for the missing ones; the cache lives until H changes)."""
+        missing = [int(i) for i in idx if int(i) not in self._cols]
+        if missing:
+            E = np.zeros((2 * self._n, len(missing)))
+            E[missing, np.arange(len(missing))] = 1.0
+            X = self._info.solve(E).reshape(2 * self._n, len(missing))
+            for k, i in enumerate(missing):
+                self._cols[i] = X[:, k].copy()
+        S = np.stack([self._cols[int(i)][idx] for i in idx], axis=1)
+        while len(self._cols) > _CACHED_COLUMNS:
+            del self._cols[next(iter(self._cols))]  # the oldest first
+        return S
 
     # -- public --------------------------------------------------------------------------------------
     def predict(self, s_now_m: float, s_then_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean (n,) and std (n,) in radians of E(s_now) − E(s_then) for stored travels s_then (n,) m:
         the odometric heading change between the two frames minus this is the drift-corrected one.
-        Cost: one solve with the factor per call (n right-hand sides), O(n·K) with the sparse solver."""
+        Cost: O(1) per pair from the cached columns of Σ of its four knots' E unknowns, one solve
+        (O(K) with the sparse factor) for the columns not cached yet."""
         idx, val = self._coeffs(s_now_m, s_then_m)
         self._solve()
-        rows = np.arange(len(idx))
         mean = (val * self._mean[idx]).sum(axis=1)
-        Ct = np.zeros((2 * self._n, len(idx)))
-        np.add.at(Ct, (idx, rows[:, None]), val)
-        X = self._info.solve(Ct).reshape(2 * self._n, len(idx))
-        var = (val * X[idx, rows[:, None]]).sum(axis=1)
+        u = np.unique(idx)
+        S = self._covariance(u)
+        pos = np.searchsorted(u, idx)  # (n, 4) into u
+        var = np.einsum("ia,ib,iab->i", val, val, S[pos[:, :, None], pos[:, None, :]])
         return mean, np.sqrt(np.maximum(var, 0.0))
 
     def drift_at(self, s_m: np.ndarray) -> np.ndarray:

@@ -99,6 +99,11 @@ class SparseInformation:
         assert self._lu is not None
         return self._lu.solve(np.ascontiguousarray(rhs, np.float64))
 
+    @property
+    def factor_nnz(self) -> int:
+        """Nonzeros of the current factor (L + U; 0 before the first factorisation)."""
+        return 0 if self._lu is None else int(self._lu.nnz)
+
     def __deepcopy__(self, memo: dict) -> SparseInformation:
         c = SparseInformation.__new__(SparseInformation)
         c.n, c._band, c._far, c._lu = self.n, self._band.copy(), dict(self._far), None  # refactorised lazily

@@ -109,16 +109,62 @@ BENCH_VERIFY_HELP = (
     "Runs segmentation, eigenspace and filter once, then times Verifier.step alone on every frame "
     "(wall clock and CPU time; on a shared machine CPU time is the stable figure). Prints median and "
     "p99 ms/frame per recording.\n\n"
-    "Example:  OPENBLAS_NUM_THREADS=1 hiermap bench verify recordings/intel.mcap recordings/jungle.mcap"
+    "Example:  OPENBLAS_NUM_THREADS=1 hiermap bench verify recordings/intel.mcap recordings/jungle.mcap\n\n"
+    "With --drift (recordings optional): a second table, the cost of the heading-drift model "
+    "(hiermap.verify.drift) against travel on seeded synthetic runs (a street grid, a burst of loop "
+    "measurements every 50-200 m; hiermap.verify.drift_bench): CPU ms per update (add a measurement, "
+    "refactorise, solve) and per predicted pair, sparse vs the former dense solver (dense only up to "
+    "--drift-dense-max-km: its matrix needs 32·K² bytes).\n\n"
+    "Example:  OPENBLAS_NUM_THREADS=1 hiermap bench verify --drift --drift-km 1 --drift-km 10 --drift-km 100"
 )
+
+
+def _drift_table(kms: list[float], dense_max_km: float, world: str, seed: int, console: Any) -> Any:
+    """The `bench verify --drift` table (see BENCH_VERIFY_HELP)."""
+    from rich.table import Table
+
+    from hiermap.verify.drift_bench import drift_costs, synthetic_loops
+
+    if world not in ("grid", "random"):
+        raise InputError(f"--drift-world={world!r}: use grid or random")
+    if any(not (km > 0) for km in kms):
+        raise InputError(f"--drift-km {kms}: every travel must be > 0 km")
+    table = Table(title=f"hiermap bench verify --drift: HeadingDrift cost against travel ({world} world, "
+                        f"seed {seed}; CPU ms, medians)")
+    for c in ("travel km", "knots", "loop meas.", "solver", "update ms", "predict ms", "nnz H", "nnz factor"):
+        table.add_column(c, justify="right")
+    for km in kms:
+        with console.status(f"drift model, {km:g} km"):
+            loops = synthetic_loops(1e3 * km, seed, world=world)
+            if len(loops) <= 10:
+                raise InputError(f"--drift-km {km:g}: only {len(loops)} loop measurements; use a longer "
+                                 "travel")
+            for solver in ("sparse", "dense"):
+                if solver == "dense" and km > dense_max_km:
+                    n = 2 * int(1e3 * km / 10.0)
+                    table.add_row(f"{km:g}", "", "", "dense", f"– ({8 * n * n / 1e9:.1f} GB)", "–", "", "")
+                    continue
+                c = drift_costs(loops, solver, seed=seed)
+                table.add_row(f"{km:g}", str(c.n_knots), str(c.n_measurements), solver,
+                              f"{c.update_ms:.2f}", f"{c.predict_ms:.3f}", str(c.nnz_info),
+                              str(c.nnz_factor) if c.nnz_factor else "")
+    return table
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
     @bench.command("verify", help=BENCH_VERIFY_HELP)
     def bench_verify(
-        recordings: list[Path] = typer.Argument(..., help="MCAP recordings with frames."),
+        recordings: list[Path] = typer.Argument(None, help="MCAP recordings with frames."),
         sets: list[str] = typer.Option([], "--set", help="PipelineConfig override, dotted key=value."),
         limit: int | None = typer.Option(None, "--limit", min=1, help="Only the first N frames."),
+        drift: bool = typer.Option(False, "--drift", help="Also time the drift model against travel."),
+        drift_km: list[float] = typer.Option([1.0, 10.0, 100.0], "--drift-km", help="Synthetic travel, km "
+                                             "(repeatable)."),
+        drift_dense_max_km: float = typer.Option(10.0, "--drift-dense-max-km", help="Time the dense solver "
+                                                 "only up to this travel, km."),
+        drift_world: str = typer.Option("grid", "--drift-world", help="grid (revisits of places) | random "
+                                        "(loops to uniformly random earlier travel: the sparse worst case)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the synthetic runs."),
     ) -> None:
         from rich.console import Console
         from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn
@@ -128,8 +174,15 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         from schemas.recording import read_frames
         from services.offline import load_config
 
+        recordings = recordings or []
+        if not recordings and not drift:
+            raise InputError("bench verify: give recordings to time Verifier.step, or --drift (or both)")
         cfg = load_config(None, sets)
         console = Console()
+        if drift:
+            console.print(_drift_table(drift_km, drift_dense_max_km, drift_world, seed, console))
+        if not recordings:
+            return
         table = Table(title="hiermap bench verify: Verifier.step per frame (ms)")
         for c in ("recording", "frames", "verified", "beams", "cpu median", "cpu p99", "cpu mean",
                   "wall median", "wall p99"):
