@@ -12,8 +12,10 @@ against a uniformly random earlier travel instead, the worst case for the sparse
 
 `drift_costs(travel_m, solver, ...)` loads a model with every measurement but the last `n_updates`,
 then times one update (add a measurement, refactorise, solve the mean: what the verifier does per
-accepted match) on each of those, and `n_predicts` predictions of one pair with the factor ready
-(what each checked registration costs), in milliseconds of this process's CPU time (medians).
+accepted match) on each of those, and `n_predicts` predictions of one pair (a random earlier travel
+against the last) with the factor ready (what each checked registration costs), first with knots
+not asked about yet, then the same pairs again (cached columns of H⁻¹, as the verifier's repeated
+questions about one frame's candidates are), in milliseconds of this process's CPU time (medians).
 """
 
 from __future__ import annotations
@@ -89,7 +91,8 @@ class DriftCost:
     n_knots: int
     n_measurements: int
     update_ms: float
-    predict_ms: float
+    predict_ms: float  # a pair of knots not asked about since H last changed
+    predict_cached_ms: float  # the same pairs again
     nnz_info: int
     nnz_factor: int
 
@@ -100,7 +103,6 @@ def drift_costs(loops: np.ndarray, solver: str, n_updates: int = 10, n_predicts:
     `synthetic_loops` (see the module docstring)."""
     if len(loops) <= n_updates:
         raise ValueError(f"{len(loops)} loop measurements: need more than n_updates={n_updates}")
-    rng = np.random.default_rng(seed)
     hd = HeadingDrift(solver=solver)
     travel = float(loops[:, :2].max())
     hd.drift_at(np.array([travel]))  # the whole knot grid at once (the dense grid copies on growth)
@@ -113,13 +115,14 @@ def drift_costs(loops: np.ndarray, solver: str, n_updates: int = 10, n_predicts:
         hd.drift_at(np.array([s_now]))  # refactorise and solve the mean
         upd.append(time.process_time() - c0)
     s_now = float(loops[-1, 0])
-    pred = []
-    for s_then in rng.uniform(0.0, s_now, n_predicts):
-        c0 = time.process_time()
-        hd.predict(s_now, np.array([s_then]))
-        pred.append(time.process_time() - c0)
+    pred: list[list[float]] = [[], []]
+    for rep in range(2):  # new knots (one solve each), then the same pairs again (cached columns)
+        for s_then in np.random.default_rng(seed).uniform(0.0, s_now, n_predicts):
+            c0 = time.process_time()
+            hd.predict(s_now, np.array([s_then]))
+            pred[rep].append(time.process_time() - c0)
     info = hd._info
     nnz_factor = int(getattr(info, "factor_nnz", 0))
     nnz_info = int(info.matrix().nnz) if solver == "sparse" else int(np.count_nonzero(info.matrix()))
     return DriftCost(travel, solver, hd._n, len(loops), 1e3 * float(np.median(upd)),
-                     1e3 * float(np.median(pred)), nnz_info, nnz_factor)
+                     1e3 * float(np.median(pred[0])), 1e3 * float(np.median(pred[1])), nnz_info, nnz_factor)

@@ -110,11 +110,12 @@ BENCH_VERIFY_HELP = (
     "(wall clock and CPU time; on a shared machine CPU time is the stable figure). Prints median and "
     "p99 ms/frame per recording.\n\n"
     "Example:  OPENBLAS_NUM_THREADS=1 hiermap bench verify recordings/intel.mcap recordings/jungle.mcap\n\n"
-    "With --drift (recordings optional): a second table, the cost of the heading-drift model "
+    "With --drift (recordings optional): a table of the cost of the heading-drift model "
     "(hiermap.verify.drift) against travel on seeded synthetic runs (a street grid, a burst of loop "
     "measurements every 50-200 m; hiermap.verify.drift_bench): CPU ms per update (add a measurement, "
-    "refactorise, solve) and per predicted pair, sparse vs the former dense solver (dense only up to "
-    "--drift-dense-max-km: its matrix needs 32·K² bytes).\n\n"
+    "refactorise, solve) and per predicted pair (new knots; the same pairs again, cached), sparse vs "
+    "the former dense solver (dense only up to --drift-dense-max-km: its matrix needs 32·K² bytes, "
+    "K knots).\n\n"
     "Example:  OPENBLAS_NUM_THREADS=1 hiermap bench verify --drift --drift-km 1 --drift-km 10 --drift-km 100"
 )
 
@@ -131,7 +132,8 @@ def _drift_table(kms: list[float], dense_max_km: float, world: str, seed: int, c
         raise InputError(f"--drift-km {kms}: every travel must be > 0 km")
     table = Table(title=f"hiermap bench verify --drift: HeadingDrift cost against travel ({world} world, "
                         f"seed {seed}; CPU ms, medians)")
-    for c in ("travel km", "knots", "loop meas.", "solver", "update ms", "predict ms", "nnz H", "nnz factor"):
+    for c in ("travel km", "knots", "loop meas.", "solver", "update ms", "predict ms", "predict cached ms",
+              "nnz H", "nnz factor"):
         table.add_column(c, justify="right")
     for km in kms:
         with console.status(f"drift model, {km:g} km"):
@@ -142,11 +144,13 @@ def _drift_table(kms: list[float], dense_max_km: float, world: str, seed: int, c
             for solver in ("sparse", "dense"):
                 if solver == "dense" and km > dense_max_km:
                     n = 2 * int(1e3 * km / 10.0)
-                    table.add_row(f"{km:g}", "", "", "dense", f"– ({8 * n * n / 1e9:.1f} GB)", "–", "", "")
+                    table.add_row(f"{km:g}", "", "", "dense", f"– ({8 * n * n / 1e9:.1f} GB)", "–", "–", "",
+                                  "")
                     continue
                 c = drift_costs(loops, solver, seed=seed)
                 table.add_row(f"{km:g}", str(c.n_knots), str(c.n_measurements), solver,
-                              f"{c.update_ms:.2f}", f"{c.predict_ms:.3f}", str(c.nnz_info),
+                              f"{c.update_ms:.2f}", f"{c.predict_ms:.3f}", f"{c.predict_cached_ms:.3f}",
+                              str(c.nnz_info),
                               str(c.nnz_factor) if c.nnz_factor else "")
     return table
 
