@@ -26,10 +26,21 @@ noise) of it: a wrong-heading alias disagrees with a prediction made from earlie
 and is refused. `predict` gives the mean and std of E(s_t) − E(s_j) for any stored travel s_j, which
 the verifier uses in place of the raw odometric heading change when it is tighter.
 
-Cost: dense information matrix (2K × 2K, K = travel / knot_m); one Cholesky factorisation per frame
-at most (only after a new measurement or a new knot), then O(K²) per predicted pair. At the default
-10 m knots that is 100 unknowns on Intel (501 m), 384 on Infinite Corridor (1.9 km); a 100 km run
-would need a sparse or windowed solver (not done).
+Cost: the information matrix H (2K × 2K, K = travel / knot_m: 100 unknowns on Intel's 501 m, 384
+on Infinite Corridor's 1.9 km, 20 000 at 100 km) is the chain prior's band plus the entries loop
+measurements add between far knots; `hiermap.verify.drift_info.SparseInformation` stores it sparse
+(O(K + distinct linked knot pairs) memory) and factorises it by sparse LU with a fill-reducing
+order, once per frame at most (only after a new measurement or a new knot): O(nnz(factor)), which
+is linear in K when loops join passes of the same places (a street grid) and grows like a dense
+factor of the loop-linked knots only when loops join arbitrary, unrelated travel. `predict` takes
+the few entries of H⁻¹ it needs from cached columns (one O(nnz) solve for the knots not asked about
+since H last changed, then O(1) per pair). The former dense store and Cholesky (O(K³) per update,
+O(K²) per prediction, 32·K² bytes) is kept as `solver="dense"`, the reference; the two agree to
+round-off (on Intel, ACES, Infinite Corridor and jungle: predictions within 3e-11 rad, every
+verified claim the same). `hiermap bench verify --drift` (CPU ms, street-grid runs, seed 0):
+per update 1.2 / 5.2 / 89 ms at 1 / 10 / 100 km sparse against 0.8 / 122 / – (3.2 GB) dense; per
+new predicted pair 0.17 / 0.34 / 3.0 ms against 0.27 / 5.1 / –; per cached pair ≈ 0.1 ms. Loops
+to uniformly random earlier travel (`--drift-world random`, the worst case): 1.7 / 11 / 1036 ms.
 """
 
 from __future__ import annotations
