@@ -11,6 +11,7 @@ from hiermap.se2 import compose_one, relative, wrap_angle
 from hiermap.verify import Verifier, VerifyConfig
 from hiermap.verify.drift import DriftHypotheses, HeadingDrift
 from hiermap.verify.passes import CorrectedOdometry
+from hiermap.verify.store import ScanStore
 
 
 def _meas(E, s_now: float, s_then: float, rng: np.random.Generator, noise: float = 0.03) -> float:
@@ -119,11 +120,24 @@ def _path(seed: int, n: int = 300) -> tuple[np.ndarray, np.ndarray]:
     return P, s
 
 
+def _stored(odo: np.ndarray, s: np.ndarray, n_frames: int, drift: HeadingDrift | None) -> CorrectedOdometry:
+    """The corrected odometry of the first n_frames of the dead-reckoned poses odo (travel s), stored in
+    a ScanStore (no points: only the poses and travels matter here) as the verifier stores them."""
+    store = ScanStore(VerifyConfig())
+    co = CorrectedOdometry(store)
+    for k in range(n_frames):
+        store.add(k, 0, float(s[k]), np.zeros(store.cfg.descriptor_size, np.float32), np.zeros((0, 2)),
+                  None, float(odo[k, 2]), (float(odo[k, 0]), float(odo[k, 1])))
+        co.append(drift)
+    return co
+
+
 def test_corrected_odometry_without_drift_is_the_raw_relative_pose() -> None:
     P, s = _path(0)
-    co = CorrectedOdometry()
-    for k in range(250):
-        co.append(P[k], s[k], None)
+    co = _stored(P, s, 250, None)
+    assert len(co) == 250
+    with pytest.raises(IndexError, match="ScanStore first"):  # one owner: the frame must be stored first
+        co.append(None)
     assert np.allclose(co.relative_pose(10, P[250], s[250], None), relative(P[10], P[250]), atol=1e-9)
 
 
@@ -139,9 +153,7 @@ def _biased_and_corrected(P: np.ndarray, s: np.ndarray, rate: float, n_meas: int
     hd = HeadingDrift()
     for k in range(n_meas):
         hd.add_unwrapped(10.0 * k + 12.0, 10.0 * k, rate * 12.0)
-    co = CorrectedOdometry()
-    for k in range(n_frames):
-        co.append(odo[k], s[k], hd)
+    co = _stored(odo, s, n_frames, hd)
     co.refresh(hd)
     return odo, hd, co
 

@@ -8,12 +8,12 @@ log with the true drift, is 1.2 m (median; 90 %: 1.9 m) for correct matches 60โ€
 apart, against 24 m for the confident aliases (`docs/method-impl.md` ยง5): an alias of an identical
 office 20 m away registers with a small offset, the corrected odometry puts the vehicle 20 m away.
 
-`CorrectedOdometry` keeps, per stored frame, its unwrapped odometric heading, travel and the
-odometric increment from the previous stored frame, and the corrected trajectory (positions
-integrated with the corrected headings, (n, 3)); `refresh(drift)` recomputes that trajectory (O(n),
-after each new drift measurement), `append` extends it with the current drift estimate, and
-`relative_pose(j, odom_now, travel_now)` is the corrected pose of the current frame in stored frame
-j's frame, O(1).
+`CorrectedOdometry` reads the stored frames' raw dead-reckoned poses and travels from the
+`hiermap.verify.store.ScanStore` (their one owner) and keeps, per stored frame, its unwrapped
+odometric heading and its corrected pose (positions integrated with the corrected headings, (n, 3));
+`refresh(drift)` recomputes that trajectory (O(n), after each new drift measurement), `append` extends
+it with the store's newest frame and the current drift estimate, and `relative_pose(j, odom_now,
+travel_now)` is the corrected pose of the current frame in stored frame j's frame, O(1).
 """
 
 from __future__ import annotations
@@ -22,17 +22,17 @@ import numpy as np
 
 from hiermap.se2 import compose_one, relative, wrap_angle
 from hiermap.verify.drift import DriftHypotheses, HeadingDrift
+from hiermap.verify.store import ScanStore
 
 Drift = HeadingDrift | DriftHypotheses
 
 
 class CorrectedOdometry:
-    """Dead-reckoned trajectory of the stored frames with the heading drift estimate removed."""
+    """Dead-reckoned trajectory of the stored frames (of `store`) with the heading drift estimate removed."""
 
-    def __init__(self) -> None:
-        self._odom = np.zeros((64, 3))  # raw dead-reckoned poses (x_m, y_m, theta_rad)
+    def __init__(self, store: ScanStore) -> None:
+        self.store = store
         self._theta_u = np.zeros(64)  # unwrapped odometric heading, rad
-        self._travel = np.zeros(64)  # odometric travel, m
         self._pc = np.zeros((64, 3))  # corrected (x_m, y_m, theta_rad), theta unwrapped
         self._n = 0
 
@@ -42,31 +42,30 @@ class CorrectedOdometry:
     def _corrected_step(self, k: int, odom: np.ndarray, theta_u: float, drift_rad: float) -> np.ndarray:
         """Corrected pose (3,) of a frame following stored frame k (raw pose odom, unwrapped heading
         theta_u, estimated drift drift_rad at its travel)."""
-        x, y, _ = compose_one(self._pc[k], relative(self._odom[k], odom))
+        x, y, _ = compose_one(self._pc[k], relative(self.store.odom_array()[k], odom))
         return np.array([x, y, theta_u - drift_rad])
 
     def _unwrapped(self, theta_rad: float) -> float:
         if self._n == 0:
             return float(theta_rad)
-        return float(self._theta_u[self._n - 1] + wrap_angle(theta_rad - self._odom[self._n - 1, 2]))
+        k = self._n - 1
+        return float(self._theta_u[k] + wrap_angle(theta_rad - self.store.odom_heading_of(k)))
 
-    def append(self, odom_pose: np.ndarray, travel_m: float, drift: Drift | None) -> None:
-        """Store one frame (raw dead-reckoned pose (3,), travel m) with the drift estimate now."""
-        if self._n == len(self._odom):
-            grow = 2 * self._n
-            self._odom = np.concatenate([self._odom, np.zeros((grow - self._n, 3))])
-            self._pc = np.concatenate([self._pc, np.zeros((grow - self._n, 3))])
-            self._theta_u = np.concatenate([self._theta_u, np.zeros(grow - self._n)])
-            self._travel = np.concatenate([self._travel, np.zeros(grow - self._n)])
-        odom = np.asarray(odom_pose, np.float64)
-        th_u = self._unwrapped(float(odom[2]))
-        e = 0.0 if drift is None else float(drift.drift_at(np.array([travel_m]))[0])
-        if self._n == 0:
-            pc = np.array([odom[0], odom[1], th_u - e])
-        else:
-            pc = self._corrected_step(self._n - 1, odom, th_u, e)
+    def append(self, drift: Drift | None) -> None:
+        """Extend the trajectory with the store's next frame (after `ScanStore.add`) and the drift
+        estimate now."""
         k = self._n
-        self._odom[k], self._theta_u[k], self._travel[k], self._pc[k] = odom, th_u, travel_m, pc
+        if k >= len(self.store):
+            raise IndexError(f"CorrectedOdometry.append: no stored frame {k} (store has {len(self.store)}); "
+                             "add the frame to the ScanStore first")
+        if k == len(self._pc):
+            self._pc = np.concatenate([self._pc, np.zeros((k, 3))])
+            self._theta_u = np.concatenate([self._theta_u, np.zeros(k)])
+        odom = self.store.odom_array()[k]
+        th_u = self._unwrapped(float(odom[2]))
+        e = 0.0 if drift is None else float(drift.drift_at(np.array([self.store.travel_array()[k]]))[0])
+        pc = np.array([odom[0], odom[1], th_u - e]) if k == 0 else self._corrected_step(k - 1, odom, th_u, e)
+        self._theta_u[k], self._pc[k] = th_u, pc
         self._n += 1
 
     def refresh(self, drift: Drift) -> None:
@@ -74,11 +73,12 @@ class CorrectedOdometry:
         n = self._n
         if n == 0:
             return
-        th = self._theta_u[:n] - drift.drift_at(self._travel[:n])
-        inc = relative(self._odom[: n - 1], self._odom[1:n]) if n > 1 else np.zeros((0, 3))
+        odom = self.store.odom_array()[:n]
+        th = self._theta_u[:n] - drift.drift_at(self.store.travel_array()[:n])
+        inc = relative(odom[: n - 1], odom[1:n]) if n > 1 else np.zeros((0, 3))
         c, s = np.cos(th[:-1]), np.sin(th[:-1])
         pc = np.zeros((n, 3))
-        pc[0, :2] = self._odom[0, :2]
+        pc[0, :2] = odom[0, :2]
         pc[1:, 0] = pc[0, 0] + np.cumsum(c * inc[:, 0] - s * inc[:, 1])
         pc[1:, 1] = pc[0, 1] + np.cumsum(s * inc[:, 0] + c * inc[:, 1])
         pc[:, 2] = th

@@ -133,6 +133,10 @@ class ScanStore:
         idx = np.arange(lo, max(lo, hi), dtype=np.int64)
         return idx, self._odom[idx]
 
+    def odom_array(self) -> np.ndarray:
+        """(n, 3) dead-reckoned poses (x_m, y_m, theta_rad) of every stored frame (a view)."""
+        return self._odom[: len(self.seqs)]
+
     def travel_array(self) -> np.ndarray:
         """(n,) odometric travel of every stored frame, metres (non-decreasing; a view)."""
         return self._travel[: len(self.seqs)]

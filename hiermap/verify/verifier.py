@@ -85,7 +85,7 @@ class Verifier:
         self.drift: DriftHypotheses | None = None  # heading-drift model (hiermap.verify.drift)
         self._codom: CorrectedOdometry | None = None  # drift-corrected dead reckoning (hiermap.verify.passes)
         if cfg.drift_tracking:
-            self._codom = CorrectedOdometry()
+            self._codom = CorrectedOdometry(self.store)
             self.drift = DriftHypotheses(
                 cfg.drift_hypotheses, knot_m=cfg.drift_knot_m,
                 rate_prior_rad_per_m=cfg.drift_rate_prior_rad_per_m,
@@ -138,10 +138,10 @@ class Verifier:
             self.drift.add(q.travel_m, self.store.travelled_m[j], m)
             if self._codom is not None and (self.drift.split or self.drift.n_measurements != n_before):
                 self._codom.refresh(self.drift)
-        if self._codom is not None:
-            self._codom.append(odom, float(label.travelled_m), self.drift)
         self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts, prof, float(odom[2]),
                        (float(odom[0]), float(odom[1])), q.chain)
+        if self._codom is not None:
+            self._codom.append(self.drift)
         self._node_submap.setdefault(int(label.node_id), int(label.submap_id))
         return ver
 
@@ -189,7 +189,7 @@ class Verifier:
             reg_pose = fused_heading(q, i, reg.pose) if cfg.drift_box_reg_std_rad > 0 else reg.pose
             odom_i = store.odom_of(i)
             codom = self._codom
-            if cfg.nearest_drift_corrected and codom is not None and len(codom) == len(store.seqs):
+            if cfg.nearest_drift_corrected and codom is not None:
                 odom_w, odom_i = codom.corrected_of(w), codom.corrected_of(np.array([i]))[0]
             i2, pose, ratio = nearest_in_chain(w, odom_w, i, odom_i, reg_pose,
                                                cfg.nearest_radius_m, cfg.nearest_heading_rad)
