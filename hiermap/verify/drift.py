@@ -54,7 +54,6 @@ from hiermap.verify.drift_info import DenseInformation, SparseInformation
 
 _GAUGE_INFO = 1e8  # information of the E_0 = 0 prior (the drift is only defined up to a constant)
 SOLVERS = ("sparse", "dense")
-_CACHED_COLUMNS = 64  # columns of Σ kept between changes of H (at 100 km, 160 kB each)
 
 
 class HeadingDrift:
@@ -85,7 +84,6 @@ class HeadingDrift:
         self._r0_info = 1.0 / float(rate_prior_rad_per_m) ** 2
         self._mean = np.zeros(0)
         self._fresh = False  # _mean solves the current H, b
-        self._cols: dict[int, np.ndarray] = {}  # unknown -> its column of Σ = H⁻¹ (2K,), while fresh
         self.n_measurements = 0  # accepted
         self.n_refused = 0
         self._grow(2)
@@ -130,23 +128,7 @@ class HeadingDrift:
     def _solve(self) -> None:
         if not self._fresh:
             self._mean = self._info.solve(self._b[: 2 * self._n])
-            self._cols = {}
             self._fresh = True
-
-    def _covariance(self, idx: np.ndarray) -> np.ndarray:
-        """Σ = H⁻¹ restricted to the sorted distinct unknowns idx (u,): (u, u), from cached columns of
-        Σ (one solve for the missing ones; the cache lives until H changes)."""
-        missing = [int(i) for i in idx if int(i) not in self._cols]
-        if missing:
-            E = np.zeros((2 * self._n, len(missing)))
-            E[missing, np.arange(len(missing))] = 1.0
-            X = self._info.solve(E).reshape(2 * self._n, len(missing))
-            for k, i in enumerate(missing):
-                self._cols[i] = X[:, k].copy()
-        S = np.stack([self._cols[int(i)][idx] for i in idx], axis=1)
-        while len(self._cols) > _CACHED_COLUMNS:
-            del self._cols[next(iter(self._cols))]  # the oldest first
-        return S
 
     # -- public --------------------------------------------------------------------------------------
     def predict(self, s_now_m: float, s_then_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -158,7 +140,7 @@ class HeadingDrift:
         self._solve()
         mean = (val * self._mean[idx]).sum(axis=1)
         u = np.unique(idx)
-        S = self._covariance(u)
+        S = self._info.covariance(u)
         pos = np.searchsorted(u, idx)  # (n, 4) into u
         var = np.einsum("ia,ib,iab->i", val, val, S[pos[:, :, None], pos[:, None, :]])
         return mean, np.sqrt(np.maximum(var, 0.0))
@@ -215,7 +197,7 @@ class DriftHypotheses:
     AMBIGUOUS_STD_RAD = 10.0
 
     def __init__(self, max_hypotheses: int = 5, split_sigmas: float = 2.5, prune_margin: float = 3.0,
-                 agree_rad: float = 0.3, **kwargs: float) -> None:
+                 agree_rad: float = 0.3, **kwargs: float | str) -> None:
         self._kwargs = kwargs
         self.max_hypotheses = int(max_hypotheses)
         self.split_sigmas = float(split_sigmas)

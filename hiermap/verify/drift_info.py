@@ -19,7 +19,9 @@ costs O(nnz(factor)) ≈ O(K) instead of the dense O(K³), a solve O(nnz(factor)
 
 `DenseInformation` is the former dense store with a dense Cholesky (`scipy.linalg.cho_factor`),
 kept as the reference the tests and `hiermap bench verify --drift` compare against. Both give the
-same H bit for bit; the solutions agree to round-off (different elimination orders).
+same H bit for bit; the solutions agree to round-off (different elimination orders). Both answer
+`covariance(idx)`, the entries of H⁻¹ among a few unknowns, from columns of H⁻¹ cached until H
+changes (the verifier asks about the same knots many times between two changes).
 """
 
 from __future__ import annotations
@@ -30,9 +32,34 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 BAND = 3  # half-width of the chain prior's band in the interleaved (E_k, r_k) order
+CACHED_COLUMNS = 64  # columns of H⁻¹ kept until H changes (at 100 km, 160 kB each)
 
 
-class SparseInformation:
+class _Covariance:
+    """Entries of Σ = H⁻¹ from cached columns (one solve for the missing ones), until H changes."""
+
+    n: int
+    _cols: dict[int, np.ndarray]
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def covariance(self, idx: np.ndarray) -> np.ndarray:
+        """Σ restricted to the distinct unknowns idx (u,): (u, u)."""
+        missing = [int(i) for i in idx if int(i) not in self._cols]
+        if missing:
+            E = np.zeros((self.n, len(missing)))
+            E[missing, np.arange(len(missing))] = 1.0
+            X = self.solve(E).reshape(self.n, len(missing))
+            for k, i in enumerate(missing):
+                self._cols[i] = X[:, k].copy()
+        S = np.stack([self._cols[int(i)][idx] for i in idx], axis=1)
+        while len(self._cols) > CACHED_COLUMNS:
+            del self._cols[next(iter(self._cols))]  # the oldest first
+        return S
+
+
+class SparseInformation(_Covariance):
     """Symmetric n × n information matrix: a band of half-width `BAND` plus long-range entries."""
 
     def __init__(self) -> None:
@@ -40,6 +67,7 @@ class SparseInformation:
         self._band = np.zeros((BAND + 1, 64))  # _band[d, j] = H[j + d, j]
         self._far: dict[tuple[int, int], float] = {}  # (i, j), i > j + BAND: H[i, j]
         self._lu: scipy.sparse.linalg.SuperLU | None = None
+        self._cols = {}
 
     def resize(self, n: int) -> None:
         """Grow to n unknowns (new rows and columns zero)."""
@@ -48,7 +76,7 @@ class SparseInformation:
             grown[:, : self.n] = self._band[:, : self.n]
             self._band = grown
         self.n = max(self.n, int(n))
-        self._lu = None
+        self._lu, self._cols = None, {}
 
     def add_block(self, idx: np.ndarray, block: np.ndarray) -> None:
         """H[idx[p], idx[q]] += block[p, q] for a symmetric block (m, m) on distinct indices idx (m,)."""
@@ -61,7 +89,7 @@ class SparseInformation:
                     self._band[i - j, j] += block[p, q]
                 else:
                     self._far[(i, j)] = self._far.get((i, j), 0.0) + float(block[p, q])
-        self._lu = None
+        self._lu, self._cols = None, {}
 
     def matrix(self) -> scipy.sparse.csc_matrix:
         """H as a symmetric CSC matrix (n, n), explicit zeros of the band dropped."""
@@ -107,28 +135,30 @@ class SparseInformation:
     def __deepcopy__(self, memo: dict) -> SparseInformation:
         c = SparseInformation.__new__(SparseInformation)
         c.n, c._band, c._far, c._lu = self.n, self._band.copy(), dict(self._far), None  # refactorised lazily
+        c._cols = {i: col.copy() for i, col in self._cols.items()}
         return c
 
 
-class DenseInformation:
+class DenseInformation(_Covariance):
     """The same interface over a dense n × n matrix and a dense Cholesky (the reference)."""
 
     def __init__(self) -> None:
         self.n = 0
         self._H = np.zeros((0, 0))
         self._factor: tuple[np.ndarray, bool] | None = None
+        self._cols = {}
 
     def resize(self, n: int) -> None:
         if n > self.n:
             H = np.zeros((n, n))
             H[: self.n, : self.n] = self._H
             self._H, self.n = H, int(n)
-        self._factor = None
+        self._factor, self._cols = None, {}
 
     def add_block(self, idx: np.ndarray, block: np.ndarray) -> None:
         ii = np.asarray(idx, np.int64)
         self._H[np.ix_(ii, ii)] += block
-        self._factor = None
+        self._factor, self._cols = None, {}
 
     def matrix(self) -> np.ndarray:
         return self._H
