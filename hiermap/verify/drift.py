@@ -36,11 +36,12 @@ factor of the loop-linked knots only when loops join arbitrary, unrelated travel
 the few entries of H⁻¹ it needs from cached columns (one O(nnz) solve for the knots not asked about
 since H last changed, then O(1) per pair). The former dense store and Cholesky (O(K³) per update,
 O(K²) per prediction, 32·K² bytes) is kept as `solver="dense"`, the reference; the two agree to
-round-off (on Intel, ACES, Infinite Corridor and jungle: predictions within 3e-11 rad, every
+round-off (on Intel, ACES, Infinite Corridor and jungle: predictions within 6e-10 rad, every
 verified claim the same). `hiermap bench verify --drift` (CPU ms, street-grid runs, seed 0):
-per update 1.2 / 5.2 / 89 ms at 1 / 10 / 100 km sparse against 0.8 / 122 / – (3.2 GB) dense; per
-new predicted pair 0.17 / 0.34 / 3.0 ms against 0.27 / 5.1 / –; per cached pair ≈ 0.1 ms. Loops
-to uniformly random earlier travel (`--drift-world random`, the worst case): 1.7 / 11 / 1036 ms.
+per update 1.1 / 3.9 / 67 ms at 1 / 10 / 100 km sparse against 0.65 / 108 / – (3.2 GB) dense; per
+new predicted pair 0.19 / 0.36 / 3.6 ms against 0.26 / 4.3 / –; per cached pair ≈ 0.05–0.1 ms.
+Loops to uniformly random earlier travel (`--drift-world random`, the worst case): 1.1 / 8.8 / 891
+ms per update.
 """
 
 from __future__ import annotations
