@@ -30,9 +30,10 @@ Cost: the information matrix H (2K × 2K, K = travel / knot_m: 100 unknowns on I
 on Infinite Corridor's 1.9 km, 20 000 at 100 km) is the chain prior's band plus the entries loop
 measurements add between far knots; `hiermap.verify.drift_info.SparseInformation` stores it sparse
 (O(K + distinct linked knot pairs) memory) and factorises it by sparse LU with a fill-reducing
-order, once per frame at most (only after a new measurement or a new knot): O(nnz(factor)), which
-is linear in K when loops join passes of the same places (a street grid) and grows like a dense
-factor of the loop-linked knots only when loops join arbitrary, unrelated travel. `predict` takes
+order, once per frame at most (only after a new measurement or a new knot): O(nnz(factor)), near
+linear in K when loops join passes of the same places (street grids: 11 / 14 / 24 nonzeros per
+unknown at 1 / 10 / 100 km), like a dense factor of the loop-linked knots only when loops join
+arbitrary, unrelated travel. `predict` takes
 the few entries of H⁻¹ it needs from cached columns (one O(nnz) solve for the knots not asked about
 since H last changed, then O(1) per pair). The former dense store and Cholesky (O(K³) per update,
 O(K²) per prediction, 32·K² bytes) is kept as `solver="dense"`, the reference; the two agree to
