@@ -9,7 +9,8 @@ import pytest
 
 from hiermap.se2 import compose_one, relative, wrap_angle
 from hiermap.verify import Verifier, VerifyConfig
-from hiermap.verify.drift import DriftHypotheses, HeadingDrift
+from hiermap.verify.drift import HeadingDrift
+from hiermap.verify.drift_branches import DriftHypotheses
 from hiermap.verify.passes import CorrectedOdometry
 from hiermap.verify.store import ScanStore
 

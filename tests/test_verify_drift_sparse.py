@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from hiermap.se2 import wrap_angle
-from hiermap.verify.drift import DriftHypotheses, HeadingDrift
+from hiermap.verify.drift import HeadingDrift
 from hiermap.verify.drift_bench import drift_costs, synthetic_loops
+from hiermap.verify.drift_branches import DriftHypotheses
 
 
 def _pair(seed: int, n_meas: int = 200) -> tuple[HeadingDrift, HeadingDrift, float]:

@@ -145,7 +145,7 @@ class VerifyConfig(BaseModel):
                                  "change where that is tighter than heading_tol_rad + "
                                  "heading_drift_rad_per_m × travel; False: the raw check only (as before)")
     drift_hypotheses: int = Field(5, ge=1, description="2π-branch hypotheses of the drift model kept after "
-                                  "the first ambiguous loop (hiermap.verify.drift.DriftHypotheses); 1: one "
+                                  "the first ambiguous loop (hiermap.verify.drift_branches); 1: one "
                                   "model, ambiguous matches refused")
     drift_knot_m: float = Field(10.0, gt=0, description="travel between the knots of the drift model")
     drift_rate_prior_rad_per_m: float = Field(0.05, gt=0, description="prior std of the drift rate (Intel's "

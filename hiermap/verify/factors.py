@@ -26,7 +26,7 @@ import numpy as np
 
 from hiermap.se2 import wrap_angle
 from hiermap.verify.config import VerifyConfig
-from hiermap.verify.drift import DriftHypotheses
+from hiermap.verify.drift_branches import DriftHypotheses
 from hiermap.verify.passes import CorrectedOdometry
 from hiermap.verify.store import ScanStore
 

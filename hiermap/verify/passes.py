@@ -21,7 +21,8 @@ from __future__ import annotations
 import numpy as np
 
 from hiermap.se2 import compose_one, relative, wrap_angle
-from hiermap.verify.drift import DriftHypotheses, HeadingDrift
+from hiermap.verify.drift import HeadingDrift
+from hiermap.verify.drift_branches import DriftHypotheses
 from hiermap.verify.store import ScanStore
 
 Drift = HeadingDrift | DriftHypotheses

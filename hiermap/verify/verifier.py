@@ -58,7 +58,7 @@ from hiermap.types import NO_NODE, Belief, Frame, Label, Verification
 from hiermap.verify.candidates import claim_candidates, coarse_starts, global_candidates, posteriors
 from hiermap.verify.config import VerifyConfig
 from hiermap.verify.context import chain_pose
-from hiermap.verify.drift import DriftHypotheses
+from hiermap.verify.drift_branches import DriftHypotheses
 from hiermap.verify.factors import Query, fused_heading
 from hiermap.verify.freespace import polar_profile
 from hiermap.verify.nearest import nearest_in_chain
