@@ -15,7 +15,10 @@ default study (`DEFAULT_VARIANTS`):
   nodes (each with the default global appearance search), and the claim only (`verify=claim`: no
   global search);
 * each component of the default verify stage switched off alone (`verify-no-*`: nearest-frame
-  naming, box factor, match propagation, free-space, spread and heading factors).
+  naming, box factor, match propagation, free-space, spread and heading factors; heading-drift
+  tracking, its position factor, drift-corrected naming), and the two opt-ins switched on
+  (`verify+context`: the multi-scan context check; `verify+box-reg-std`: the box factor on the
+  inverse-variance mean heading, 0.03 rad).
 """
 
 from __future__ import annotations
@@ -51,6 +54,15 @@ DEFAULT_VARIANTS: dict[str, dict[str, Any]] = {
     "verify-no-freespace": {"verify.freespace_power": 0.0},
     "verify-no-spread": {"verify.spread_power": 0.0},
     "verify-no-heading": {"verify.heading_check": False},
+    # the session-5 defaults off alone (docs/method-impl.md §5 step 8): heading-drift tracking between
+    # passes (with it its heading and position factors and the drift-corrected naming), the position
+    # factor alone, and the drift-corrected nearest-frame naming alone
+    "verify-no-drift": {"verify.drift_tracking": False},
+    "verify-no-drift-position": {"verify.drift_position_check": False},
+    "verify-no-drift-naming": {"verify.nearest_drift_corrected": False},
+    # the two opt-ins switched on (§5 steps 8–9; 0.03 rad is the value docs/evaluation.md §7 reports)
+    "verify+context": {"verify.context_check": True},
+    "verify+box-reg-std": {"verify.drift_box_reg_std_rad": 0.03},
 }
 
 
