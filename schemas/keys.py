@@ -52,6 +52,7 @@ KEY_TABLE: dict[str, type[WireMessage]] = {
     "query/map": SubmapConfiguration,
     "cross/*/belief": Belief,  # the vehicle's place in peer `*`'s map (fleet crossloc stage)
     "cross/*/query/node": NodeQueryReply,
+    "cross/*/verify": Verification,  # the cross claim's registration (T_matched_scan in the peer's frame)
 }
 """Per-vehicle key suffix (after `<prefix>/<vehicle>/`) -> message class."""
 UAV_IMAGE_SUFFIX = "image"  # after `<prefix>/uav/<uav>/`

@@ -9,7 +9,10 @@ exactly as the offline run feeds them), so a crossloc started late, or restarted
 PEER's map state (all scans and labels, every model; the localizer keeps the newest) and then V's
 frames — late-joiner safe. Outputs: cross loop events on V's own `<p>/V/loop`
 with `matched_vehicle=PEER` (the bayes stage of V publishes its own loops there with
-`matched_vehicle=""`), and the cross belief (node ids of PEER) on `<p>/V/cross/PEER/belief`.
+`matched_vehicle=""`), the cross belief (node ids of PEER) on `<p>/V/cross/PEER/belief` and, with
+`verify.enabled`, each frame's cross verification on `<p>/V/cross/PEER/verify` (`Verification`:
+node / submap ids and `matched_seq` are PEER's, `T_matched_scan` is V's scan in that PEER frame's
+sensor frame: the relative pose a joint optimizer of the two maps needs).
 Queryable `<p>/V/cross/PEER/query/node`: V's current place in PEER's map.
 
 PEER's map state and V's frames arrive independently, so which map version a frame sees depends on
@@ -111,7 +114,10 @@ class CrossLocStage(StageLogic):
         }
 
     def outputs(self) -> dict[str, str]:
-        return {"loop": self.keys.loop, "belief": cross_key(self.keys, self.peer, "belief")}
+        out = {"loop": self.keys.loop, "belief": cross_key(self.keys, self.peer, "belief")}
+        if self.verify:  # the cross claim's registration: ugv2's scan in the matched peer frame
+            out["verify"] = cross_key(self.keys, self.peer, "verify")
+        return out
 
     def guard_for(self, stream: str) -> VehicleGuard | None:
         return self.peer_guard if stream.startswith("peer_") else self.guard
@@ -141,6 +147,8 @@ class CrossLocStage(StageLogic):
                                             and ver.score >= self.localizer.cfg.verified_min_score)
         self.latest = msg
         out.append(("belief", msg))
+        if ver is not None:
+            out.append(("verify", m.Verification.from_core(ver, vehicle=self.vehicle)))
         return out
 
     def setup(self, runtime: StageRuntime) -> None:

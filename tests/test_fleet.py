@@ -266,7 +266,7 @@ def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tm
 
     fa, fb, oa, ob = fleet
     ref = run_cross(oa, fa, ob, fb, "ugv1")
-    got: dict[str, list] = {"loop": [], "belief": []}
+    got: dict[str, list] = {"loop": [], "belief": [], "verify": []}
     cond = threading.Condition()
 
     def collect(stream: str, cls: type):
@@ -291,14 +291,16 @@ def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tm
         obs, check = system.observer, system.group.check
         sub = system.session.declare_subscriber
         subs = [sub("hiermap/ugv2/loop", collect("loop", m.LoopEvent)),
-                sub("hiermap/ugv2/cross/ugv1/belief", collect("belief", m.Belief))]
+                sub("hiermap/ugv2/cross/ugv1/belief", collect("belief", m.Belief)),
+                sub("hiermap/ugv2/cross/ugv1/verify", collect("verify", m.Verification))]
         system.start_service("ingest", "ugv1", ["--replay", str(recording), "--rate", "max"])
         obs.wait_for(lambda: obs.counter("ugv1/eigenspace", "last_seq") >= fa[-1].seq, 120, "ugv1 mapped",
                      check)
         system.start_service("crossloc", "ugv2", ["--peer", "ugv1"])  # `hiermap service crossloc`
         obs.wait_alive({"ugv2/crossloc"}, 120, check)
         system.start_service("ingest", "ugv2", ["--replay", str(recording), "--rate", "max"])
-        wait(lambda: len(got["belief"]) >= len(fb), 120, "cross beliefs of every ugv2 frame", check)
+        wait(lambda: len(got["belief"]) >= len(fb) and len(got["verify"]) >= len(fb), 120,
+             "cross beliefs and verifications of every ugv2 frame", check)
         # each vehicle's own chain (its lcai's submap configuration) is built in parallel: wait for it
         for v, last in (("ugv1", fa[-1].seq), ("ugv2", fb[-1].seq)):
             obs.wait_for(lambda v=v, last=last: obs.counter(f"{v}/lcai", "last_seq") >= last, 120,
@@ -313,6 +315,14 @@ def test_crossloc_service_over_a_real_router_equals_offline(recording, fleet, tm
     for b, r in zip(beliefs, ref.beliefs, strict=True):
         assert (b.node_id, b.prob, b.p_unmapped, b.confidence, b.hypothesis) == (
             r.node_id, r.prob, r.p_unmapped, r.confidence, r.hypothesis), b.seq
+    # each frame's cross verification (ugv1's node / frame, ugv2's scan in that frame) as offline
+    vers = sorted(got["verify"], key=lambda v: v.seq)
+    assert len(ref.verifications) == len(fb) and [v.seq for v in vers] == [f.seq for f in fb]
+    for v, r in zip(vers, ref.verifications, strict=True):
+        assert (v.node_id, v.submap_id, v.matched_seq, v.score) == (
+            r.node_id, r.submap_id, r.matched_seq, r.score), v.seq
+        np.testing.assert_array_equal(v.T_matched_scan, r.T_matched_scan)
+    assert any(v.matched_seq >= 0 and v.score > 0 for v in vers)  # some claims did register
     cross = [e for e in got["loop"] if e.matched_vehicle]
     assert cross and all(e.matched_vehicle == "ugv1" and e.vehicle == "ugv2" for e in cross)
     def key(e):  # noqa: ANN001, ANN202

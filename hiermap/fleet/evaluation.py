@@ -21,7 +21,7 @@ node level (its node) and at frame level.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from hiermap.eval.scoring import PRCurve, pr_curve
 from hiermap.fleet.config import CrossLocConfig
 from hiermap.fleet.localizer import CrossVehicleLocalizer
 from hiermap.se2 import wrap_angle
-from hiermap.types import Belief, Frame, LoopEvent, StepOutput
+from hiermap.types import Belief, Frame, LoopEvent, StepOutput, Verification
 
 TIMINGS = ("final", "live")
 
@@ -73,6 +73,7 @@ class CrossRun:
     beliefs: list[Belief]
     events: list[LoopEvent]
     n_map_frames: np.ndarray  # (n_b,) A frames whose labels were fed before B's frame t
+    verifications: list[Verification] = field(default_factory=list)  # per B frame (empty: verify off)
 
 
 def run_cross(map_out: Sequence[StepOutput], map_frames: Sequence[Frame], query_out: Sequence[StepOutput],
@@ -88,6 +89,7 @@ def run_cross(map_out: Sequence[StepOutput], map_frames: Sequence[Frame], query_
     stamps_a = np.array([f.stamp_s for f in map_frames])
     fed = 0
     beliefs, events, avail = [], [], []
+    verifications: list[Verification] = []
     for frame, out in zip(query_frames, query_out, strict=True):
         upto = len(map_out) if timing == "final" else int(np.searchsorted(stamps_a, frame.stamp_s, "right"))
         while fed < upto:
@@ -98,7 +100,9 @@ def run_cross(map_out: Sequence[StepOutput], map_frames: Sequence[Frame], query_
         beliefs.append(b)
         events.extend(ev)
         avail.append(fed)
-    return CrossRun(beliefs, events, np.asarray(avail, np.int64))
+        if loc.last_verification is not None:
+            verifications.append(loc.last_verification)
+    return CrossRun(beliefs, events, np.asarray(avail, np.int64), verifications)
 
 
 def nearest_frame_peer(map_frames: Sequence[Frame], query_frames: Sequence[Frame], model: object,
