@@ -116,7 +116,7 @@ class VehicleGuard:
         """Receive time: the vehicle, and the sizes once the stream has a reference."""
         if getattr(msg, "vehicle", self.vehicle) != self.vehicle:
             raise Invalid(f"{stream}.vehicle={msg.vehicle!r} but this service serves {self.vehicle!r}")
-        self._compare(stream, msg, _signature(msg))
+        self.compare(stream, msg)
 
     def compare(self, stream: str, msg: Any) -> bool:
         """Consume time, before `admit`: the sizes against the reference (raises `Invalid`); False
@@ -130,11 +130,8 @@ class VehicleGuard:
 
     def admit(self, stream: str, msg: Any) -> None:
         """Consume time (seq order): the first message consumed on `stream` sets its reference."""
-        sig = _signature(msg)
-        if sig is not None and stream not in self.sizes:
-            self.sizes[stream], self.ref_seq[stream] = sig[1], int(msg.seq)
-            return
-        self._compare(stream, msg, sig)
+        if not self.compare(stream, msg):
+            self.sizes[stream], self.ref_seq[stream] = _signature(msg)[1], int(msg.seq)  # type: ignore[index]
 
     def admit_unordered(self, stream: str, msg: Any) -> None:
         """For a consumer without a joiner: the lowest seq admitted so far is the reference."""

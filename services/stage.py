@@ -511,9 +511,8 @@ class StageRuntime:
             if refused & set(self.joiner.required) or not self.logic.ready(seq, parts):
                 self._publish_skip(seq, parts, "invalid")
                 return []
-        for guard, stream, msg in unset:
-            if stream in parts:
-                guard.admit(stream, msg)
+        for guard, stream, msg in unset:  # never a refused stream (its compare raised)
+            guard.admit(stream, msg)
         try:
             return self.logic.process(seq, parts)
         except HiermapError as exc:

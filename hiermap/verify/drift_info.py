@@ -26,6 +26,8 @@ changes (the verifier asks about the same knots many times between two changes).
 
 from __future__ import annotations
 
+import abc
+
 import numpy as np
 import scipy.linalg
 import scipy.sparse
@@ -35,14 +37,15 @@ BAND = 3  # half-width of the chain prior's band in the interleaved (E_k, r_k) o
 CACHED_COLUMNS = 64  # columns of H⁻¹ kept until H changes (at 100 km, 160 kB each)
 
 
-class _Covariance:
+class _Covariance(abc.ABC):
     """Entries of Σ = H⁻¹ from cached columns (one solve for the missing ones), until H changes."""
 
     n: int
     _cols: dict[int, np.ndarray]
 
+    @abc.abstractmethod
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """H⁻¹ rhs for rhs (n,) or (n, m) (each store's own factorisation)."""
 
     def covariance(self, idx: np.ndarray) -> np.ndarray:
         """Σ restricted to the distinct unknowns idx (u,): (u, u)."""

@@ -85,10 +85,10 @@ def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConf
         coarse_src = src[np.round(np.linspace(0.0, len(src) - 1, cfg.coarse_source_points)).astype(np.int64)]
     it_tgt, it_nrm, fin_tgt, fin_nrm = tgt_rep, nrm_rep, None, None
     if cfg.coarse_target_points and tgt.shape[1] > cfg.coarse_target_points:
-        thin = [_thin(len(targets[i]), cfg.coarse_target_points) for i in usable]
-        it_tgt = pad_targets([targets[i][j] for i, j in zip(usable, thin, strict=True)])[run_k]
+        kept = [thin(len(targets[i]), cfg.coarse_target_points) for i in usable]
+        it_tgt = pad_targets([targets[i][j] for i, j in zip(usable, kept, strict=True)])[run_k]
         if nrm_rep is not None:
-            it_nrm = pad_targets([n_[j] for n_, j in zip(nrm, thin, strict=True)], 0.0)[run_k]
+            it_nrm = pad_targets([n_[j] for n_, j in zip(nrm, kept, strict=True)], 0.0)[run_k]
         fin_tgt, fin_nrm = tgt_rep, nrm_rep
     pose, ratio, rms = icp_batch(coarse_src, it_tgt, pose0, cfg.coarse_iter, cfg.max_corr_m, cfg.inlier_m,
                                  it_nrm, prune_after=cfg.coarse_prune_iter, prune_keep=cfg.coarse_prune_keep,
@@ -128,7 +128,7 @@ def register_top(src: np.ndarray, targets: Sequence[np.ndarray], cfg: VerifyConf
 
 
 @lru_cache(maxsize=64)
-def _thin(k: int, n: int) -> np.ndarray:
+def thin(k: int, n: int) -> np.ndarray:
     """Indices of n points at an even stride over k ordered points (all k when k <= n); cached (the
     stored scans mostly have the same k), read-only."""
     out = np.arange(k) if k <= n else np.round(np.linspace(0.0, k - 1, n)).astype(np.int64)

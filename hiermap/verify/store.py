@@ -18,7 +18,7 @@ import numpy as np
 from hiermap.peers.base import scan_points
 from hiermap.types import Frame
 from hiermap.verify.config import VerifyConfig
-from hiermap.verify.register import _thin, normals
+from hiermap.verify.register import normals, thin
 
 
 def descriptor(frame: Frame, size: int, clip_m: float) -> np.ndarray:
@@ -168,7 +168,7 @@ class ScanStore:
     def thinned_points_of(self, i: int, n: int) -> np.ndarray:
         """(min(m, n), 2) float64: at most n of stored frame i's points at an even stride, metres."""
         p = self._pts[i]
-        return (p if len(p) <= n else p[_thin(len(p), n)]).astype(np.float64)
+        return (p if len(p) <= n else p[thin(len(p), n)]).astype(np.float64)
 
     def points_of(self, i: int) -> np.ndarray:
         """(m, 2) float64 body-frame points of stored frame i, metres."""

@@ -124,6 +124,7 @@ def _drift_table(kms: list[float], dense_max_km: float, world: str, seed: int, c
     """The `bench verify --drift` table (see BENCH_VERIFY_HELP)."""
     from rich.table import Table
 
+    from hiermap.verify.drift import HeadingDrift
     from hiermap.verify.drift_bench import drift_costs, synthetic_loops
 
     if world not in ("grid", "random"):
@@ -143,7 +144,7 @@ def _drift_table(kms: list[float], dense_max_km: float, world: str, seed: int, c
                                  "travel")
             for solver in ("sparse", "dense"):
                 if solver == "dense" and km > dense_max_km:
-                    n = 2 * int(1e3 * km / 10.0)
+                    n = 2 * int(1e3 * km / HeadingDrift().knot_m)  # unknowns of the bench's model
                     table.add_row(f"{km:g}", "", "", "dense", f"– ({8 * n * n / 1e9:.1f} GB)", "–", "–", "",
                                   "")
                     continue
