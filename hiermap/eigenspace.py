@@ -16,10 +16,18 @@ number of frames. In the new basis U (d×λ), the submap Gaussians need no re-pr
 the Frobenius product computed for all submaps as one (n_submaps × d(d+1)/2) mat-vec. Per node only
 f and Σs are kept, giving node means Uᵀ(s̄_node − Ψ), plus one raw exemplar frame per
 `exemplar_spacing_m` of travel, projected at each rebuild (cost grows with travel, not frames). Frames
-between rebuilds are projected with the current basis, W = Uᵀ(s − Ψ) (eq 3.12–3.13).
+are projected with the current basis, W = Uᵀ(s − Ψ) (eq 3.12–3.13).
+
+Rebuild timing (docs/method-impl.md): a frame is projected before its label is absorbed, so the
+label that starts submap i+1 closes submap i and rebuilds the model, and the model is delivered with
+(and first used by) the next frame. The projection thus needs no label, and the eigenspace stage
+runs it beside segmentation instead of after it.
 """
 
 from __future__ import annotations
+
+import copy
+import dataclasses
 
 import numpy as np
 import scipy.linalg
@@ -84,7 +92,8 @@ def _put_row(buf: np.ndarray, k: int, row: np.ndarray) -> np.ndarray:
 
 
 class Eigenspace:
-    """Projects frames into the map space and rebuilds it at submap shifts (one object, one `step`)."""
+    """Projects frames into the map space and rebuilds it at submap shifts (one object, one `step`:
+    `project` then `absorb`, which the eigenspace stage runs apart)."""
 
     def __init__(self, cfg: EigenspaceConfig = EigenspaceConfig(),
                  alignment: AlignmentConfig = AlignmentConfig()) -> None:
@@ -118,6 +127,9 @@ class Eigenspace:
         self._version = 0
         self._mean = np.zeros(0)
         self._U = np.zeros((0, 0))
+        self._pending: EigenModel | None = None  # rebuilt, not yet delivered by `project`
+        # (seq, ranges array, s, aligner after the frame) of the last frame `_appearance` saw
+        self._cache: tuple[int, np.ndarray, np.ndarray, ViewpointAligner | None] | None = None
 
     @property
     def n_frames(self) -> int:
@@ -125,9 +137,12 @@ class Eigenspace:
 
     def preprocess(self, frame: Frame) -> np.ndarray:
         """(d,) float64 appearance vector s of a frame: cleaned (and optionally aligned, clipped) ranges."""
+        return self._preprocess_with(frame, self.aligner)
+
+    def _preprocess_with(self, frame: Frame, aligner: ViewpointAligner | None) -> np.ndarray:
         z, _ = clean_ranges(frame.ranges_m, frame.max_range_m)
-        if self.aligner is not None:
-            z = self.aligner.align(z, frame)
+        if aligner is not None:
+            z = aligner.align(z, frame)
         if self.cfg.clip_range_m is not None:
             z = np.minimum(z, self.cfg.clip_range_m)
         if self.cfg.feature == "sorted":
@@ -135,17 +150,46 @@ class Eigenspace:
         return z
 
     def step(self, frame: Frame, label: Label) -> tuple[EigenFrame, EigenModel | None]:
-        """Eigenframe of `frame` and, when `label` reports a submap shift, the rebuilt model first."""
+        """`project` then `absorb`: the eigenframe of `frame` (and the model it is projected in, when no
+        frame used that model before), then `frame` added to `label`'s submap and node."""
+        out = self.project(frame)
+        self.absorb(frame, label)
+        return out
+
+    def project(self, frame: Frame) -> tuple[EigenFrame, EigenModel | None]:
+        """W = Uᵀ(s − Ψ) (eq 3.12–3.13) in the current model, and that model when it is new: a rebuild
+        triggered by an earlier label is delivered with the first frame projected in it (its `seq`).
+
+        Needs no label, so the eigenspace stage publishes it while segmentation labels the same frame
+        (docs/method-impl.md, "Rebuild timing"). Raises FrameRejected on a bad frame; changes no state
+        but a cache of `frame`'s appearance vector for `absorb`.
+        """
+        check_frame(frame, self._last_seq, self._d)
+        s = self._appearance(frame)
+        model = None
+        if self._pending is not None:
+            model = dataclasses.replace(self._pending, seq=int(frame.seq))
+        lam = self.cfg.n_components
+        w = self._U.T @ (s - self._mean) if self._version > 0 else np.zeros(lam)
+        return EigenFrame(seq=int(frame.seq), model_version=self._version, w=w), model
+
+    def absorb(self, frame: Frame, label: Label) -> None:
+        """Add `frame` to `label`'s node and submap (running sums). A submap shift first closes the
+        previous submap and rebuilds the model (§3.6.7), which the next `project` delivers.
+        Raises FrameRejected (no state changed) on a bad frame or a label that does not follow."""
         check_frame(frame, self._last_seq, self._d)
         if label.seq != frame.seq:
             raise FrameRejected(frame.seq, f"label.seq={label.seq} does not match frame.seq={frame.seq}")
         if self._cur_id >= 0 and label.submap_id not in (self._cur_id, self._cur_id + 1):
             raise FrameRejected(frame.seq, f"label.submap_id={label.submap_id} after {self._cur_id}")
-        s = self.preprocess(frame)
+        s = self._appearance(frame)
+        if self.aligner is not None:
+            self.aligner = self._cache[3]  # the aligner state after this frame (`_appearance`)
+        self._cache = None
         self._last_seq = int(frame.seq)
+        self._pending = None  # delivered by `project`, or never used (the stream went on without it)
         if self._d is None:
             self._init(s)
-        model = None
         if label.node_id != self._node_id:
             if self._node_n > 0:
                 self._node_ids.append(self._node_id)
@@ -156,7 +200,7 @@ class Eigenspace:
         if label.submap_id != self._cur_id:
             if self._cur_id >= 0 and self._cur_n > 0:
                 self._close_submap()
-                model = self._rebuild(int(frame.seq))
+                self._pending = self._rebuild(int(frame.seq))
             self._cur_id, self._cur_n = label.submap_id, 0
             self._cur_S1 = np.zeros(self._d)
             self._cur_S2 = np.zeros((self._d, self._d), order="F")
@@ -167,10 +211,20 @@ class Eigenspace:
         self._cur_n += 1
         self._cur_S1 += sp
         dsyr(1.0, sp, a=self._cur_S2, overwrite_a=True)
-        w = self._U.T @ (s - self._mean) if self._version > 0 else np.zeros(self.cfg.n_components)
-        return EigenFrame(seq=int(frame.seq), model_version=self._version, w=w), model
 
     # -- internals -------------------------------------------------------------------------------------
+    def _appearance(self, frame: Frame) -> np.ndarray:
+        """`preprocess(frame)` once per frame: `project` and `absorb` of one frame share it. With the
+        viewpoint aligner (stateful: running references) the aligner runs on a copy, which `absorb`
+        keeps, so a frame projected but never absorbed leaves no trace."""
+        c = self._cache
+        if c is not None and c[0] == int(frame.seq) and c[1] is frame.ranges_m:
+            return c[2]
+        aligner = copy.deepcopy(self.aligner) if self.aligner is not None else None
+        s = self._preprocess_with(frame, aligner)
+        self._cache = (int(frame.seq), frame.ranges_m, s, aligner)
+        return s
+
     def _init(self, s: np.ndarray) -> None:
         d = s.shape[0]
         self._d, self._K = d, s.copy()

@@ -37,7 +37,8 @@ def test_rebuild_from_sums_equals_pca_from_scratch() -> None:
             models.append((f.seq, model))
     assert len(models) == 200 // 13
     seq, m = models[-1]
-    X = np.array([f.ranges_m for f in frames[:seq]], dtype=np.float64)  # frames before the shift
+    assert m.seq == seq  # delivered with the first frame projected in it, the one after the shift
+    X = np.array([f.ranges_m for f in frames[:seq - 1]], dtype=np.float64)  # frames before the shift
     psi = X.mean(0)
     C = (X - psi).T @ (X - psi) / len(X)
     evals, evecs = np.linalg.eigh(C)
@@ -47,7 +48,7 @@ def test_rebuild_from_sums_equals_pca_from_scratch() -> None:
     np.testing.assert_allclose(np.abs(np.sum(top * m.basis, axis=0)), 1.0, atol=1e-7)  # same up to sign
     np.testing.assert_allclose(m.basis.T @ m.basis, np.eye(12), atol=1e-10)
     # submap Gaussians (eq 3.20, 3.21) by direct projection of the stored frames
-    subs = np.array([lb.submap_id for lb in labels[:seq]])
+    subs = np.array([lb.submap_id for lb in labels[:seq - 1]])
     for row, sid in enumerate(m.submap_ids):
         W = (X[subs == sid] - m.mean) @ m.basis
         wbar = W.mean(0)
@@ -61,9 +62,12 @@ def test_eigenframe_uses_current_basis_and_model_only_at_shifts() -> None:
     frames, labels = make_stream(60, seed=1)
     es = Eigenspace(EigenspaceConfig(n_components=8, feature="ranges", clip_range_m=None))
     model = None
+    prev = None
     for f, lb in zip(frames, labels, strict=True):
         eig, new = es.step(f, lb)
-        assert (new is not None) == (lb.submap_shift and lb.seq > 0)
+        # the label that starts a submap (after the first) rebuilds; the next frame gets the model
+        assert (new is not None) == (prev is not None and prev.submap_shift and prev.seq > 0)
+        prev = lb
         model = new or model
         if model is None:
             assert eig.model_version == 0 and np.all(eig.w == 0)
@@ -120,7 +124,7 @@ def test_node_means_and_exemplars_equal_direct_projection() -> None:
         np.testing.assert_allclose(m.node_means[row], direct, atol=1e-8)
     assert np.all(np.diff(m.exemplar_nodes) >= 0)
     # exemplars: the first frame of each node, then one per 3 m of travel (labels travel 1 m a frame)
-    expect = [i for i in range(m.seq) if i % 13 == 0 or (i % 13) % 3 == 0]
+    expect = [i for i in range(m.seq - 1) if i % 13 == 0 or (i % 13) % 3 == 0]
     np.testing.assert_array_equal(m.exemplar_nodes[: len(expect)], nodes[expect])
     np.testing.assert_allclose(m.exemplar_w[: len(expect)], (X[expect] - m.mean) @ m.basis, atol=1e-3)
 
@@ -141,7 +145,7 @@ def test_buffers_grow_past_their_capacity_without_changing_values() -> None:
         W = (X[nodes == nid] - m.mean) @ m.basis
         np.testing.assert_allclose(m.node_means[row], W.mean(0), atol=1e-8)
         assert m.submap_spreads[row] == pytest.approx(np.sum((W - W.mean(0)) ** 2) / (len(W) - 1), rel=1e-4)
-    ex = [i for i in range(m.seq) if i % 4 in (0, 2)]  # node starts, then every 2 m
+    ex = [i for i in range(m.seq - 1) if i % 4 in (0, 2)]  # node starts, then every 2 m
     np.testing.assert_array_equal(m.exemplar_nodes, nodes[ex])
     np.testing.assert_allclose(m.exemplar_w, (X[ex] - m.mean) @ m.basis, atol=1e-3)
 
@@ -163,3 +167,34 @@ def test_top_eigh_is_the_leading_eigenpairs_on_both_branches(d: int) -> None:
     np.testing.assert_allclose(np.abs(np.sum(U * top, axis=0)), 1.0, atol=1e-9)  # same vectors up to sign
     w2, U2 = top_eigh(np.asfortranarray(np.tril(C)), lam)
     assert np.array_equal(w, w2) and np.array_equal(U, U2)  # deterministic
+
+
+def test_project_changes_nothing_and_absorb_delivers_the_rebuild_with_the_next_frame() -> None:
+    """`project` then `absorb` is `step`; `project` alone (repeated, or never followed by `absorb`)
+    leaves no trace, even with the stateful viewpoint aligner; the model rebuilt at a submap shift
+    comes with the next frame, stamped with that frame's seq, exactly once."""
+    from hiermap.alignment import AlignmentConfig
+
+    frames, labels = make_stream(60, seed=8)
+    cfg = EigenspaceConfig(n_components=8, feature="ranges", clip_range_m=None)
+    for align in (False, True):
+        ref, es = (Eigenspace(cfg, AlignmentConfig(enabled=align)) for _ in range(2))
+        delivered = 0
+        for i, (f, lb) in enumerate(zip(frames, labels, strict=True)):
+            e_ref, m_ref = ref.step(f, lb)
+            if i % 5 == 3:  # a frame projected but never absorbed (its seq skipped downstream)
+                ghost = Frame(f.seq, f.stamp_s, f.ranges_m[::-1].copy(), f.angle_min_rad,
+                              f.angle_increment_rad, f.max_range_m, f.odom_delta)
+                es.project(ghost)
+            e1, m1 = es.project(f)
+            e2, m2 = es.project(f)  # again: same answer
+            np.testing.assert_array_equal(e1.w, e_ref.w)
+            np.testing.assert_array_equal(e2.w, e_ref.w)
+            assert e1.model_version == e_ref.model_version
+            assert (m1 is None) == (m_ref is None) == (m2 is None)
+            if m1 is not None:
+                delivered += 1
+                assert m1.seq == f.seq == m_ref.seq and m1.version == e1.model_version
+                np.testing.assert_array_equal(m1.basis, m_ref.basis)
+            es.absorb(f, lb)
+        assert delivered == 60 // 13 and es.n_frames == ref.n_frames == 60

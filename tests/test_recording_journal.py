@@ -298,7 +298,7 @@ def test_the_fast_mcap_add_message_writes_the_librarys_bytes(offline_run: Path, 
 
     def write(cls: type) -> tuple[bytes, bool]:
         buf = io.BytesIO()
-        w = cls(buf, compression=CompressionType.ZSTD, chunk_size=64 << 10)  # several chunks
+        w = cls(buf, compression=CompressionType.ZSTD, chunk_size=32 << 10)  # several chunks
         w.start(profile="", library="test")
         ids: dict[str, int] = {}
         for topic, encoding, msg in records:
@@ -310,7 +310,7 @@ def test_the_fast_mcap_add_message_writes_the_librarys_bytes(offline_run: Path, 
 
     fast, used = write(McapWriter)
     assert used == (mcap.__version__ in FAST_MCAP_VERSIONS)
-    assert fast == write(Writer)[0] and len(fast) > 3 * (64 << 10)
+    assert fast == write(Writer)[0] and len(fast) > 3 * (32 << 10)
 
 
 def test_watermarks_follow_the_chain_through_gaps_and_repeated_seqs() -> None:
