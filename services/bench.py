@@ -254,26 +254,35 @@ def verify_table(thr: dict[str, float], lat: dict[str, float], hz: float) -> Any
     return table
 
 
-# the frame -> belief chain: (service, the input it waits for, the output it puts)
-CHAIN = (("segmentation", "frame", "label"), ("eigenspace", "label", "eigenframe"),
-         ("bayes", "eigenframe", "belief"))
+Event = tuple[str, str]  # (service, HopTrace event)
 
 
-def _hops() -> tuple[tuple[str, tuple[str, str], tuple[str, str]], ...]:
-    """(row, from (service, event), to (service, event)) along frame -> belief: per stage the
-    transport from the previous put, decode + join, process(), encode + put; then back to the ingest."""
-    rows: list[tuple[str, tuple[str, str], tuple[str, str]]] = []
-    prev = ("ingest", "put:frame")
-    for service, inp, out in CHAIN:
-        rows += [
-            (f"transport {prev[0]} → {service}", prev, (service, f"recv:{inp}")),
-            (f"{service}: decode + join", (service, f"recv:{inp}"), (service, "p0")),
-            (f"{service}: process()", (service, "p0"), (service, "p1")),
-            (f"{service}: encode + put", (service, "p1"), (service, f"put:{out}")),
-        ]
-        prev = (service, f"put:{out}")
-    rows.append((f"transport {prev[0]} → ingest", prev, ("ingest", "belief")))
-    return tuple(rows)
+def _stage(service: str, inputs: tuple[tuple[Event, str], ...], start: str, end: str, what: str,
+           out: str) -> list[tuple[str, tuple[Event, ...], Event]]:
+    """The rows of one stage on frame -> belief: a transport per (source event, input stream), decode
+    + join (from the last arrival), its step (`start` → `end` marks), encode + put of `out`."""
+    rows = [(f"transport {src[0]} → {service}", (src,), (service, f"recv:{inp}")) for src, inp in inputs]
+    return rows + [
+        (f"{service}: decode + join", tuple(r[2] for r in rows), (service, start)),
+        (f"{service}: {what}", ((service, start),), (service, end)),
+        (f"{service}: encode + put", ((service, end),), (service, f"put:{out}")),
+    ]
+
+
+def _hops() -> tuple[tuple[str, tuple[Event, ...], Event], ...]:
+    """(row, from events, to event) along frame -> belief, in order: segmentation labels the frame
+    while the eigenspace projects it (`early`: e0 / e1), bayes joins both (its decode + join row
+    starts at the later of the two arrivals), then the belief goes back to the ingest. A row's time
+    is to − max(from) per seq."""
+    frame = (("ingest", "put:frame"), "frame")
+    label = (("segmentation", "put:label"), "label")
+    eigenframe = (("eigenspace", "put:eigenframe"), "eigenframe")
+    return tuple(
+        _stage("segmentation", (frame,), "p0", "p1", "process()", "label")
+        + _stage("eigenspace", (frame,), "e0", "e1", "project (early)", "eigenframe")
+        + _stage("bayes", (label, eigenframe), "p0", "p1", "process()", "belief")
+        + [("transport bayes → ingest", (("bayes", "put:belief"),), ("ingest", "belief"))]
+    )
 
 
 HOPS = _hops()
@@ -291,16 +300,17 @@ def hop_breakdown(trace_dir: str, vehicle: str = "ugv1") -> list[tuple[str, floa
             first.setdefault((service, event, seq), t)
     seqs = sorted(seq for (service, event, seq) in first if (service, event) == ("ingest", "belief"))
 
-    def row(name: str, a: tuple[str, str], b: tuple[str, str]) -> tuple[str, float, float, int]:
+    def row(name: str, src: tuple[Event, ...], b: Event) -> tuple[str, float, float, int]:
         ms = sorted(
-            (first[(*b, s)] - first[(*a, s)]) * 1e3 for s in seqs if (*a, s) in first and (*b, s) in first
+            (first[(*b, s)] - max(first[(*a, s)] for a in src)) * 1e3
+            for s in seqs if (*b, s) in first and all((*a, s) in first for a in src)
         )
         if not ms:
             return name, float("nan"), float("nan"), 0
         return name, ms[len(ms) // 2], ms[min(len(ms) - 1, int(0.9 * len(ms)))], len(ms)
 
     rows = [row(name, a, b) for name, a, b in HOPS]
-    rows.append(row("end to end (ingest put → belief)", ("ingest", "put:frame"), ("ingest", "belief")))
+    rows.append(row("end to end (ingest put → belief)", (("ingest", "put:frame"),), ("ingest", "belief")))
     return rows
 
 
@@ -308,7 +318,8 @@ def run_hops(recording: str, hz: float = 75.0, frames: int = 600, as_json: bool 
     """Where the frame → belief latency goes: a replay at `hz` with every service recording
     `HopTrace` timestamps (`HIERMAP_TRACE_DIR`), then p50 / p90 per hop (transport between two
     processes until the main loop takes the sample from its inbox, decode + the wait for the other
-    parts, `process()`, encode + journal + put)."""
+    parts, `process()`, encode + journal + put; segmentation and the eigenspace's projection run
+    side by side, so the end to end is not the sum of the rows)."""
     import os
     import tempfile
 
@@ -330,7 +341,6 @@ def run_hops(recording: str, hz: float = 75.0, frames: int = 600, as_json: bool 
         table.add_column(col, justify="left" if col == "hop" else "right")
     for name, p50, p90, n in rows:
         table.add_row(name, f"{p50:.3f}", f"{p90:.3f}", str(n))
-    table.add_row("sum of the hop medians", f"{sum(r[1] for r in rows[:-1]):.3f}", "", "")
     Console().print(table)
     return rows
 

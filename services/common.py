@@ -44,8 +44,9 @@ def load_pipeline_config(path: str | None) -> Any:
 
 class HopTrace:
     """Monotonic timestamps (one clock for every process of the machine) of one service's events per
-    seq: `recv:<stream>` (the main loop took the part from its inbox), `p0` / `p1` (around `process()`),
-    `put:<stream>` (after the output's put), and in the ingest `put:frame` and `belief` (received).
+    seq: `recv:<stream>` (the main loop took the part from its inbox), `p0` / `p1` (around
+    `process()`), `e0` / `e1` (around `early()`), `put:<stream>` (after the output's put), and in the
+    ingest `put:frame` and `belief` (received).
     Kept in memory and written as JSON to `$HIERMAP_TRACE_DIR/<vehicle>-<service>-<pid>.json` when
     the service stops; `from_env` returns None when the variable is unset (the default: no cost)."""
 

@@ -1,8 +1,12 @@
-"""Eigenspace service: Frame + Label → EigenFrame (+ EigenModel on rebuild) (thesis §3.4, §3.6.7).
+"""Eigenspace service: Frame → EigenFrame (+ EigenModel), then Frame + Label absorbed (thesis §3.4,
+§3.6.7).
 
-Inputs `<p>/<v>/frame` and `<p>/<v>/label`, joined on seq; outputs `<p>/<v>/eigen/model` (published
-first, at the seq of the rebuild) and `<p>/<v>/eigen/frame`. The model output doubles as the
-late-joiner cache: `get("<p>/<v>/eigen/model")` returns the current model at once.
+Inputs `<p>/<v>/frame` and `<p>/<v>/label`, joined on seq; outputs `<p>/<v>/eigen/model` and
+`<p>/<v>/eigen/frame`. A frame is projected (`Eigenspace.project`) and published as soon as it is
+next in line, while segmentation labels it on the other core; its label, when it comes, is absorbed
+(`absorb`), and a rebuild it triggers is published with the next frame's eigenframe, at that seq
+(published first). A frame the segmenter will refuse (same checks) is not projected ahead. The model
+output doubles as the late-joiner cache: `get("<p>/<v>/eigen/model")` returns the current model.
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ class EigenspaceStage(StageLogic):
         self.vehicle = settings.vehicle
         self.eigenspace = Eigenspace(cfg.eigenspace, cfg.alignment)
         self.guard = VehicleGuard(settings.vehicle)
+        self.max_step_m = cfg.segmentation.max_step_m
+        self._frame: Any = None  # the core Frame projected ahead, until its label is absorbed
 
     def inputs(self) -> dict[str, Input]:
         return {"frame": Input(self.keys.frame, m.Frame), "label": Input(self.keys.label, m.Label)}
@@ -34,8 +40,30 @@ class EigenspaceStage(StageLogic):
     def outputs(self) -> dict[str, str]:
         return {"model": self.keys.eigen_model, "eigenframe": self.keys.eigen_frame}
 
+    def early_parts(self) -> tuple[str, ...]:
+        return ("frame",)
+
+    def early(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
+        from hiermap.segmentation import FrameRejected, check_motion
+
+        frame = parts["frame"].to_core()
+        try:  # a frame segmentation refuses gets no label (its seq is skipped): nothing ahead for it
+            check_motion(frame, self.eigenspace.n_frames == 0, self.max_step_m)
+            return self._project(frame)
+        except FrameRejected:
+            return []  # counted where the seq is consumed (segmentation; here `process` if labelled)
+
     def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
-        ef, model = self.eigenspace.step(parts["frame"].to_core(), parts["label"].to_core())
+        out: list[tuple[str, Any]] = []
+        if self._frame is None or self._frame.seq != seq:  # not projected ahead: project now, as offline
+            out = self._project(parts["frame"].to_core())
+        frame, self._frame = self._frame, None
+        self.eigenspace.absorb(frame, parts["label"].to_core())
+        return out
+
+    def _project(self, frame: Any) -> list[tuple[str, Any]]:
+        ef, model = self.eigenspace.project(frame)
+        self._frame = frame
         out: list[tuple[str, Any]] = []
         with trusted():  # our own outputs from the core: every consumer validates them when decoding
             if model is not None:

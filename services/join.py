@@ -7,7 +7,8 @@ fine and a lost or not-yet-arrived sample is *detected* (a part whose `prev` is 
 released seq) instead of silently skipped. The smallest pending seq is released when every required
 stream has its part there with an unbroken chain and the stage's `ready` rule agrees (e.g. "the
 model at that seq, when the eigenframe says a rebuild happened"). A stalled chain is repaired by the
-runtime with a history query (`gap()` says from where).
+runtime with a history query (`gap()` says from where). `head()` shows the next seq in line before
+it is complete (the eigenspace projects a frame before its label arrives).
 
 Duplicates (a restarted upstream republishing from seq 0, or a history reply overlapping the live
 stream) are dropped: anything at or below the last released seq, or a second copy of a part that is
@@ -115,6 +116,17 @@ class SeqJoiner:
             self._consume(seq)
             self.last_seq = seq
             yield seq, parts
+
+    def head(self) -> tuple[int, Parts] | None:
+        """The oldest pending seq while it is still incomplete but next in line (every earlier seq
+        consumed, its chain unbroken, not skipped), for a stage's `early` hook; None otherwise."""
+        if not self.pending:
+            return None
+        seq = min(self.pending)
+        parts = self.pending[seq]
+        if not self._linked(seq) or self._skipped(seq, parts):
+            return None
+        return seq, parts
 
     def gap(self) -> int | None:
         """Where to re-fetch history from when the oldest pending seq has a broken chain (a part whose

@@ -131,6 +131,16 @@ class StageLogic:
         """Raise InputError for a decodable message that this stage must not accept (checks of its
         own, after the guard's `check`)."""
 
+    def early_parts(self) -> tuple[str, ...]:
+        """Joined streams whose parts suffice for `early` (default none: no early hook)."""
+        return ()
+
+    def early(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
+        """Outputs of `seq` that need only its `early_parts`: called once per seq, in seq order, as
+        soon as the seq is next in line and those parts are there (before the rest arrives), and
+        always before `process` of the same seq. Published at once."""
+        return []
+
     def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
         return []
 
@@ -182,6 +192,8 @@ class StageRuntime:
         self._gone: set[str] = set()  # liveliness tokens seen going away (zenoh callback thread)
         self.trace = HopTrace.from_env(settings.vehicle, logic.name)  # None unless HIERMAP_TRACE_DIR
         self.batch_s = logic.batch_s if settings.batch_s is None else settings.batch_s
+        self._early_parts = logic.early_parts()
+        self._early_seq = -1  # last seq whose `early` hook ran
 
     # ---- lifecycle -------------------------------------------------------------------------
     def install_signal_handlers(self) -> None:
@@ -423,9 +435,8 @@ class StageRuntime:
         """The input to block on: a part the oldest pending seq lacks (the first), else (complete
         but held by the `ready` rule) a joined part outside `required`, else the first required
         input. None: the inbox's first channel (stages without joined inputs). The first, not the
-        last: the eigenspace decodes a frame while segmentation is still labelling it (on the other
-        core), which keeps that decode off the critical path; blocking on the label instead saved a
-        wake-up but no CPU outside the noise (docs/services.md)."""
+        last: the eigenspace decodes and projects a frame (`early`) while segmentation is still
+        labelling it on the other core (docs/services.md, "Projection beside segmentation")."""
         joiner = self.joiner
         waiting = joiner.waiting_for()
         if waiting is not None:
@@ -476,6 +487,8 @@ class StageRuntime:
         for seq, parts in self.joiner.pop_ready():
             if trace is not None:
                 trace.mark("p0", seq)
+            if self._early_parts and seq > self._early_seq:
+                self._early(seq, parts)
             outs = self._process(seq, parts)
             if trace is not None:
                 trace.mark("p1", seq)
@@ -486,7 +499,30 @@ class StageRuntime:
             t0 = self._recv_time.pop(seq, None)
             if t0 is not None:
                 self.diag.latency_ms.append((time.monotonic() - t0) * 1e3)
+        head = self.joiner.head() if self._early_parts else None
+        if head is not None and head[0] > self._early_seq and all(x in head[1] for x in self._early_parts):
+            self._early(*head)  # the next seq in line, before its other parts arrive
         self.flush()
+
+    def _early(self, seq: int, parts: dict[str, Any]) -> None:
+        """Run the stage's `early` hook on the next seq in line (once). Its parts are compared with
+        the guards' size references first; a refused or failing seq gets no early output (and
+        `_process` skips it when it is released)."""
+        self._early_seq = seq
+        try:
+            for stream in self._early_parts:
+                guard = self.logic.guard_for(stream)
+                if guard is not None:
+                    guard.compare(stream, parts[stream])
+        except InputError:
+            return  # counted when the seq is consumed (`_process`)
+        trace = self.trace
+        if trace is not None:
+            trace.mark("e0", seq)
+        outs = self._call(self.logic.early, seq, parts)
+        if trace is not None:
+            trace.mark("e1", seq)
+        self._publish_all(outs, flush=False)
 
     def _process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
         """Admit the parts of a released seq (the guards' consume-time check: the first part consumed

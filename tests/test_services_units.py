@@ -65,6 +65,26 @@ def test_joiner_skips_a_seq_its_producer_dropped_and_detects_a_lost_one() -> Non
     assert [s for s, _ in j.pop_ready()] == [5] and j.gap() is None
 
 
+def test_joiner_head_is_the_next_seq_in_line_before_it_is_complete() -> None:
+    """`head()` (the eigenspace's early projection): the oldest pending seq once every earlier seq is
+    consumed, complete or not; nothing while its chain is broken or when it is being skipped."""
+    j = SeqJoiner(("frame", "label"))
+    assert j.head() is None
+    j.add("frame", 0, "f0", -1)
+    assert j.head() == (0, {"frame": "f0"})  # its label is not there yet
+    j.add("frame", 2, "f2", 1)
+    assert j.head()[0] == 0  # frame 1 missing: seq 2 is not next
+    j.add("label", 0, "l0", -1)
+    assert [s for s, _ in j.pop_ready()] == [0]
+    assert j.head() is None  # seq 2's frame chain points at 1, which is not consumed
+    j.add("frame", 1, "f1", 0)
+    assert j.head()[0] == 1
+    j.add("label", 2, "l2", 0)  # the segmenter rejected frame 1: seq 1 is skipped, not next in line
+    assert [s for s, _ in j.pop_ready()] == [2] and j.skipped == 1
+    j.add("frame", 3, "f3", 2)
+    assert j.head() == (3, {"frame": "f3"})
+
+
 def test_joiner_waits_for_an_optional_part_and_bounds_memory() -> None:
     j = SeqJoiner(("eig",), ready=lambda seq, parts: seq != 1 or "model" in parts, max_pending=3)
     j.add("eig", 0, 0, -1)
@@ -461,26 +481,30 @@ def test_hop_trace_is_off_by_default_and_dumps_its_events(tmp_path, monkeypatch)
 
 
 def test_hop_breakdown_reads_the_traces_of_every_service(tmp_path) -> None:
-    """Synthetic traces with known gaps: every hop's median comes out, and the end-to-end row is
-    the sum of the hops; a seq without a belief is left out, the first copy of an event counts."""
+    """Synthetic traces with known gaps: every hop's median comes out (a row with two inputs counts
+    from the later one), and the end-to-end row is the longest path; a seq without a belief is left
+    out, the first copy of an event counts."""
     from services.bench import HOPS, hop_breakdown
 
     events: dict[str, list[tuple[str, int, float]]] = {}
+    e2e = []
     for seq in range(5):
-        t = 100.0 + seq
-        for k, (_, a, b) in enumerate(HOPS):
-            if k == 0:
-                events.setdefault(a[0], []).append((a[1], seq, t))
-            t += (k + 1) * 1e-4  # hop k takes (k + 1) * 0.1 ms
-            if seq == 4 and b == ("ingest", "belief"):
+        t = {("ingest", "put:frame"): 100.0 + seq}
+        for k, (_, src, b) in enumerate(HOPS):
+            t[b] = max(t[a] for a in src) + (k + 1) * 1e-4  # hop k takes (k + 1) * 0.1 ms
+        e2e.append((t[("ingest", "belief")] - t[("ingest", "put:frame")]) * 1e3)
+        for (service, event), when in t.items():
+            if seq == 4 and (service, event) == ("ingest", "belief"):
                 continue  # no belief for seq 4
-            events.setdefault(b[0], []).append((b[1], seq, t))
-            events[b[0]].append((b[1], seq, t + 1.0))  # a later duplicate (a republished seq)
+            events.setdefault(service, []).append((event, seq, when))
+            events[service].append((event, seq, when + 1.0))  # a later duplicate (a republished seq)
     for service, evs in events.items():
         (tmp_path / f"ugv1-{service}-1.json").write_text(json.dumps(evs))
     (tmp_path / "ugv2-bayes-9.json").write_text(json.dumps([["p0", 0, 0.0]]))  # another vehicle
     rows = hop_breakdown(str(tmp_path))
     assert [r[0] for r in rows[:-1]] == [h[0] for h in HOPS]
+    names = [r[0] for r in rows]
+    assert "transport segmentation → bayes" in names and "eigenspace: project (early)" in names
     for k, (_, p50, p90, n) in enumerate(rows[:-1]):
         assert n == 4 and p50 == pytest.approx((k + 1) * 0.1) and p90 == pytest.approx(p50)
-    assert rows[-1][1] == pytest.approx(sum(r[1] for r in rows[:-1]))
+    assert rows[-1][1] == pytest.approx(e2e[2]) and rows[-1][1] < sum(r[1] for r in rows[:-1])
