@@ -80,6 +80,7 @@ RESYNC_DEBOUNCE_S = 0.25  # a router restart brings a burst of reconnects and to
 RESYNC_CONFIRM_S = 2.0  # the second resync after a burst of triggers
 RESYNC_TIMEOUT_S = 10.0  # a resync query that gets no final reply by then is retried (see get_all)
 RESYNC_RETRIES = 3
+REPAIR_MAX_S = 30.0  # longest wait between two history re-fetches of a chain that stays broken
 
 
 
@@ -178,6 +179,7 @@ class StageRuntime:
         self._last_diag = 0.0
         self._last_progress = time.monotonic()
         self._last_repair = 0.0
+        self._repair_every_s = 1.0  # `_maybe_repair`'s back-off
         self.connected = threading.Event()  # cleared while the router is away
         self._triggers = 0  # resync triggers seen (callback threads) ...
         self._triggers_done = 0  # ... and handled (main loop)
@@ -387,13 +389,19 @@ class StageRuntime:
 
     def _maybe_repair(self) -> None:
         """A chain that stays broken (a sample lost before subscriptions matched, a router restart)
-        is re-fetched from the producers' history: at most once a second."""
+        is re-fetched from the producers' history: after 1 s without progress, then, while the
+        re-fetches bring nothing (e.g. a forged part whose link names a seq that never existed),
+        twice as long each time up to `REPAIR_MAX_S`; progress resets the interval to 1 s."""
         now = time.monotonic()
-        if now - self._last_progress < 1.0 or now - self._last_repair < 1.0:
+        if now - self._last_progress < 1.0:
+            return
+        repeat = self._last_repair > self._last_progress  # a re-fetch since the last progress did not help
+        if repeat and now - self._last_repair < self._repair_every_s:
             return
         first = self.joiner.gap()
         if first is None:
             return
+        self._repair_every_s = min(2.0 * self._repair_every_s, REPAIR_MAX_S) if repeat else 1.0
         self._last_repair = now
         self.diag.extra["repairs"] = self.diag.extra.get("repairs", 0) + 1
         log.warning(

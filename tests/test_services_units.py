@@ -508,3 +508,39 @@ def test_hop_breakdown_reads_the_traces_of_every_service(tmp_path) -> None:
     for k, (_, p50, p90, n) in enumerate(rows[:-1]):
         assert n == 4 and p50 == pytest.approx((k + 1) * 0.1) and p90 == pytest.approx(p50)
     assert rows[-1][1] == pytest.approx(e2e[2]) and rows[-1][1] < sum(r[1] for r in rows[:-1])
+
+
+def test_a_chain_that_stays_broken_is_refetched_with_a_growing_interval(monkeypatch) -> None:
+    """`_maybe_repair`: the first re-fetch 1 s after the last progress, then (nothing unblocked the
+    chain, e.g. a forged part linking to a seq that never existed) 2, 4, 8 ... s apart up to
+    REPAIR_MAX_S; after progress the interval is 1 s again."""
+    from schemas.keys import Keys
+    from services import stage as stage_mod
+    from services.settings import ServiceSettings
+    from services.stage import REPAIR_MAX_S, Input, StageLogic, StageRuntime
+
+    class Logic(StageLogic):
+        name = "t"
+
+        def inputs(self) -> dict[str, Input]:
+            return {"frame": Input("hiermap/ugv1/frame", object)}
+
+    now = [100.0]
+    monkeypatch.setattr(stage_mod.time, "monotonic", lambda: now[0])
+    rt = StageRuntime(Logic(), ServiceSettings(), Keys("hiermap", "ugv1"))
+    fetched: list[float] = []
+    monkeypatch.setattr(rt, "_catch_up", lambda first, streams: fetched.append(now[0]))
+    rt._last_progress = 99.0
+    rt.joiner.add("frame", 5, "f5", 3)  # links to seq 3, which never comes: the chain stays broken
+    for _ in range(1000):  # 0.5 s ticks of the main loop's housekeeping
+        now[0] += 0.5
+        rt._maybe_repair()
+    gaps = [b - a for a, b in zip(fetched, fetched[1:], strict=False)]
+    assert fetched[0] == 100.5 and gaps[:5] == [1.0, 2.0, 4.0, 8.0, 16.0]
+    assert set(gaps[5:]) == {REPAIR_MAX_S}
+    rt._last_progress = now[0]  # something was processed: back to 1 s
+    n = len(fetched)
+    for _ in range(6):
+        now[0] += 0.5
+        rt._maybe_repair()
+    assert fetched[n:] == [rt._last_progress + 1.0, rt._last_progress + 2.0]
