@@ -228,7 +228,8 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         """Where the frame → belief latency goes: replays at --hz with every service keeping hop
         timestamps (HIERMAP_TRACE_DIR), then prints p50 / p90 per hop — transport between two
         processes until the main loop takes the sample, decode + the wait for the other parts,
-        process(), encode + put — and the sum of the hop medians.
+        the stage's step, encode + put — and the end to end. Segmentation and the eigenspace's
+        projection run side by side, so the end to end is the longer branch plus bayes.
 
         Example: hiermap bench hops recordings/intel.mcap --hz 75 --frames 600
         """
