@@ -128,8 +128,8 @@ class Eigenspace:
         self._mean = np.zeros(0)
         self._U = np.zeros((0, 0))
         self._pending: EigenModel | None = None  # rebuilt, not yet delivered by `project`
-        # (seq, ranges array, s, aligner after the frame) of the last frame `_appearance` saw
-        self._cache: tuple[int, np.ndarray, np.ndarray, ViewpointAligner | None] | None = None
+        # (frame, s, aligner after the frame) of the last frame `_appearance` saw
+        self._cache: tuple[Frame, np.ndarray, ViewpointAligner | None] | None = None
 
     @property
     def n_frames(self) -> int:
@@ -177,14 +177,15 @@ class Eigenspace:
         """Add `frame` to `label`'s node and submap (running sums). A submap shift first closes the
         previous submap and rebuilds the model (§3.6.7), which the next `project` delivers.
         Raises FrameRejected (no state changed) on a bad frame or a label that does not follow."""
-        check_frame(frame, self._last_seq, self._d)
+        if not self._cached(frame):  # `project` checked this very frame, and no state changed since
+            check_frame(frame, self._last_seq, self._d)
         if label.seq != frame.seq:
             raise FrameRejected(frame.seq, f"label.seq={label.seq} does not match frame.seq={frame.seq}")
         if self._cur_id >= 0 and label.submap_id not in (self._cur_id, self._cur_id + 1):
             raise FrameRejected(frame.seq, f"label.submap_id={label.submap_id} after {self._cur_id}")
         s = self._appearance(frame)
         if self.aligner is not None:
-            self.aligner = self._cache[3]  # the aligner state after this frame (`_appearance`)
+            self.aligner = self._cache[2]  # the aligner state after this frame (`_appearance`)
         self._cache = None
         self._last_seq = int(frame.seq)
         self._pending = None  # delivered by `project`, or never used (the stream went on without it)
@@ -213,16 +214,19 @@ class Eigenspace:
         dsyr(1.0, sp, a=self._cur_S2, overwrite_a=True)
 
     # -- internals -------------------------------------------------------------------------------------
+    def _cached(self, frame: Frame) -> bool:
+        c = self._cache
+        return c is not None and c[0] is frame  # the very frame object
+
     def _appearance(self, frame: Frame) -> np.ndarray:
         """`preprocess(frame)` once per frame: `project` and `absorb` of one frame share it. With the
         viewpoint aligner (stateful: running references) the aligner runs on a copy, which `absorb`
         keeps, so a frame projected but never absorbed leaves no trace."""
-        c = self._cache
-        if c is not None and c[0] == int(frame.seq) and c[1] is frame.ranges_m:
-            return c[2]
+        if self._cached(frame):
+            return self._cache[1]
         aligner = copy.deepcopy(self.aligner) if self.aligner is not None else None
         s = self._preprocess_with(frame, aligner)
-        self._cache = (int(frame.seq), frame.ranges_m, s, aligner)
+        self._cache = (frame, s, aligner)
         return s
 
     def _init(self, s: np.ndarray) -> None:
