@@ -30,11 +30,11 @@ import copy
 import dataclasses
 
 import numpy as np
-import scipy.linalg
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.linalg.blas import dsyr
 
 from hiermap.alignment import AlignmentConfig, ViewpointAligner
+from hiermap.eigen_linalg import put_row, sign_fix, top_eigh
 from hiermap.segmentation import FrameRejected, check_frame
 from hiermap.types import EigenFrame, EigenModel, Frame, Label
 from hiermap.wavelet import clean_ranges
@@ -50,45 +50,6 @@ class EigenspaceConfig(BaseModel):
                                              "travel as a node exemplar (None: no exemplars)")
     feature: str = Field("sorted", pattern="^(ranges|sorted)$",
                          description="ranges: the scan as is (thesis); sorted: ranges in increasing order")
-
-
-def sign_fix(U: np.ndarray) -> np.ndarray:
-    """Make each column's largest-magnitude entry positive (deterministic eigenvector signs)."""
-    idx = np.argmax(np.abs(U), axis=0)
-    signs = np.sign(U[idx, np.arange(U.shape[1])])
-    signs[signs == 0] = 1.0
-    return U * signs
-
-
-EVD_MAX_DIM = 300  # up to this d the full divide-and-conquer eigh is faster than the top-λ subset
-
-
-def top_eigh(C_lower: np.ndarray, lam: int) -> tuple[np.ndarray, np.ndarray]:
-    """The λ largest eigenpairs of a symmetric (d, d) matrix, lower triangle read (Fortran order;
-    overwritten): ascending eigenvalues (λ,), eigenvectors (d, λ). The subset driver (`evx`) spends
-    most of its time on the tridiagonal's eigenvectors; divide and conquer (`evd`, all d) is faster
-    while d is small (d = 180: 2.3 vs 3.9 ms; 361: 11.0 vs 10.8; docs/services.md § Performance).
-    Exact to round-off; ties (fewer frames than λ) get a deterministic basis for a given d."""
-    d = C_lower.shape[0]
-    if d <= EVD_MAX_DIM:
-        evals, U = scipy.linalg.eigh(C_lower, lower=True, overwrite_a=True, driver="evd")
-        return evals[d - lam:], U[:, d - lam:]
-    return scipy.linalg.eigh(C_lower, lower=True, overwrite_a=True, subset_by_index=[d - lam, d - 1],
-                             driver="evx")
-
-
-def _put_row(buf: np.ndarray, k: int, row: np.ndarray) -> np.ndarray:
-    """Write row k of a growing (capacity, width) buffer, doubling the capacity when full.
-
-    The new buffer comes from np.zeros (pages are mapped lazily), so a growth copies only the k rows
-    in use instead of writing the whole doubled array (a 500-submap scatter is 130 MB).
-    """
-    if k == buf.shape[0]:
-        grown = np.zeros((max(2 * k, 8), buf.shape[1]), buf.dtype)
-        grown[:k] = buf[:k]
-        buf = grown
-    buf[k] = row
-    return buf
 
 
 class Eigenspace:
@@ -195,7 +156,7 @@ class Eigenspace:
             if self._node_n > 0:
                 self._node_ids.append(self._node_id)
                 self._node_counts.append(self._node_n)
-                self._node_means = _put_row(self._node_means, len(self._node_ids) - 1,
+                self._node_means = put_row(self._node_means, len(self._node_ids) - 1,
                                             self._node_S1 / self._node_n + self._K)
             self._node_id, self._node_n, self._node_S1 = label.node_id, 0, np.zeros(self._d)
         if label.submap_id != self._cur_id:
@@ -247,7 +208,7 @@ class Eigenspace:
         new_node = not self._ex_nodes or self._ex_nodes[-1] != label.node_id
         if not (new_node or label.travelled_m - self._ex_last_m >= spacing):
             return
-        self._ex = _put_row(self._ex, len(self._ex_nodes), s)
+        self._ex = put_row(self._ex, len(self._ex_nodes), s)
         self._ex_nodes.append(label.node_id)
         self._ex_last_m = label.travelled_m
 
@@ -258,7 +219,7 @@ class Eigenspace:
         # M_i = S2 − f·m mᵀ on the packed upper triangle only (S2 is Fortran-ordered, so its flat view
         # is free); the same elementwise operations as the full d×d form, so the same values.
         packed = S2.ravel(order="F")[flat_f] - f * (m[iu] * m[ju])
-        self._scatter = _put_row(self._scatter, len(self._ids), packed)
+        self._scatter = put_row(self._scatter, len(self._ids), packed)
         self._ids.append(self._cur_id)
         self._counts.append(f)
         self._means.append(m + self._K)

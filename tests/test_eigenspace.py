@@ -152,7 +152,7 @@ def test_buffers_grow_past_their_capacity_without_changing_values() -> None:
 
 @pytest.mark.parametrize("d", [60, 320])  # the divide-and-conquer branch and the subset branch
 def test_top_eigh_is_the_leading_eigenpairs_on_both_branches(d: int) -> None:
-    from hiermap.eigenspace import EVD_MAX_DIM, top_eigh
+    from hiermap.eigen_linalg import EVD_MAX_DIM, top_eigh
 
     assert (d <= EVD_MAX_DIM) == (d == 60)
     rng = np.random.default_rng(3)
