@@ -9,7 +9,7 @@ runs with no file; the defaults were chosen by measurement on all bundled logs (
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class VerifyConfig(BaseModel):
@@ -162,6 +162,23 @@ class VerifyConfig(BaseModel):
                                   "stds) from the prediction is refused (an alias seen at 90° or 180°)")
     drift_max_std_rad: float = Field(1.0, gt=0, description="a measurement is refused while the prediction's "
                                      "std is above this (its 2π branch and the gate are not reliable)")
+    drift_monitor: bool = Field(True, description="with drift_tracking: test the drift hypothesis "
+                                "online (hiermap.verify.drift_monitor; ours): a CUSUM over the refusals of "
+                                "informative confident matches raises an alarm at ln(1/drift_monitor_alpha), "
+                                "and the branch choice is re-fitted from the recent offers, the evidence "
+                                "first (kept when it explains more of them, heading and drift-corrected "
+                                "position); False: the drift model as before")
+    drift_monitor_p0: float = Field(0.25, gt=0, lt=1, description="refusal probability of an informative "
+                                    "confident match under a correct drift model (the alias rate)")
+    drift_monitor_p1: float = Field(0.75, gt=0, lt=1, description="refusal probability under a wrong drift "
+                                    "model (> drift_monitor_p0)")
+    drift_monitor_alpha: float = Field(0.01, gt=0, lt=1, description="false-alarm probability of one "
+                                       "excursion of the CUSUM under a correct model (threshold ln(1/this))")
+    drift_monitor_margin: int = Field(1, ge=1, description="the re-fitted drift model replaces the "
+                                      "current one only when it explains at least this many more of the "
+                                      "recent offers")
+    drift_monitor_history: int = Field(400, ge=1, description="recent drift-model offers kept for the "
+                                       "re-fit on an alarm")
     drift_tol_rad: float = Field(0.3, ge=0, description="drift-corrected heading disagreement accepted at "
                                  "zero prediction std")
     drift_sigmas: float = Field(2.0, ge=0, description="the accepted drift-corrected disagreement grows by "
@@ -230,3 +247,10 @@ class VerifyConfig(BaseModel):
         "ICP starts from; the run with most inliers wins")
     context_chain_points: int = Field(90, ge=10, description="points of the current scan the chain ICP "
                                       "aligns (even stride)")
+
+    @model_validator(mode="after")
+    def _monitor_rates(self) -> VerifyConfig:
+        if self.drift_monitor_p0 >= self.drift_monitor_p1:
+            raise ValueError(f"drift_monitor_p0={self.drift_monitor_p0} must be below drift_monitor_p1="
+                             f"{self.drift_monitor_p1} (refusal rate under a correct vs a wrong drift model)")
+        return self

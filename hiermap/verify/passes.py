@@ -71,9 +71,15 @@ class CorrectedOdometry:
 
     def refresh(self, drift: Drift) -> None:
         """Recompute the corrected trajectory of every stored frame with the current drift estimate."""
+        if self._n:
+            self._pc[: self._n] = self.trajectory(drift)
+
+    def trajectory(self, drift: Drift) -> np.ndarray:
+        """(n, 3) corrected poses of the n frames appended so far under the drift estimate `drift` (any
+        model, e.g. a challenger of `hiermap.verify.drift_monitor`), without changing this object."""
         n = self._n
         if n == 0:
-            return
+            return np.zeros((0, 3))
         odom = self.store.odom_array()[:n]
         th = self._theta_u[:n] - drift.drift_at(self.store.travel_array()[:n])
         inc = relative(odom[: n - 1], odom[1:n]) if n > 1 else np.zeros((0, 3))
@@ -83,7 +89,7 @@ class CorrectedOdometry:
         pc[1:, 0] = pc[0, 0] + np.cumsum(c * inc[:, 0] - s * inc[:, 1])
         pc[1:, 1] = pc[0, 1] + np.cumsum(s * inc[:, 0] + c * inc[:, 1])
         pc[:, 2] = th
-        self._pc[:n] = pc
+        return pc
 
     def corrected_of(self, idx: np.ndarray) -> np.ndarray:
         """(w, 3) corrected poses (x_m, y_m, theta_rad, theta unwrapped) of the stored frames idx (w,)."""

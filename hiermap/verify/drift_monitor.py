@@ -1,0 +1,175 @@
+"""Consistency check of the heading-drift hypothesis: a CUSUM test and a re-fit (`hiermap.verify`; ours).
+
+The drift model of `hiermap.verify.drift_branches` can lock onto a confidently wrong hypothesis:
+a few early wrong matches (aliases at 90° or 180° accepted while the model was still vague, or a
+2π branch picked from them) give it a small predicted std, and from then on its gate refuses the
+correct matches that would contradict it (ACES with the position factor off, CSAIL at free-space
+power 6: predictions 1–2 rad off the truth at a std of 0.15–0.8 rad; docs/evaluation.md §6). The
+refusals are the evidence, and `MonitoredDrift` watches them with a one-sided CUSUM (Page 1954) on
+the Bernoulli outcome of every *informative* offer (one whose prediction std ≤ `max_std_rad`):
+
+    S ← max(0, S + ln(p1/p0))        on a refusal,
+    S ← max(0, S + ln((1−p1)/(1−p0))) on an acceptance,
+
+p0 the refusal probability of a confident match under a correct model (the alias rate), p1 under a
+wrong one. An alarm is raised when S ≥ h = ln(1/α). Under H0 (independent offers refused with
+probability ≤ p0) the likelihood ratio is a non-negative supermartingale, so each excursion of S
+from 0 reaches h with probability ≤ α (Ville's inequality) and the mean number of informative offers
+between false alarms is ≥ 1/α (Lorden 1971). Aliases come in runs, so the real rate is higher; a
+false alarm costs a re-fit, not a wrong model (the re-fit only wins by explaining more).
+
+On an alarm the branch choice is re-opened: a challenger `DriftHypotheses` is built from scratch
+from the recent offers (at most `history`), the ones since S last left 0 first (CUSUM's estimate of
+the change point: the evidence against the incumbent), then the rest in their order, so the gates
+and the 2π-branch split are decided by the new evidence rather than by the early matches. Each model
+is scored by the number of those offers it explains (informative prediction, within its gate); the
+challenger replaces the incumbent's hypotheses only when it explains strictly more. S restarts at 0.
+Deterministic: no randomness, the order of the replay is fixed. Cost: one replay of ≤ `history`
+offers (each as `DriftHypotheses.add`) per alarm.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+from hiermap.se2 import relative, wrap_angle
+from hiermap.verify.config import VerifyConfig
+from hiermap.verify.drift_branches import DriftHypotheses
+from hiermap.verify.passes import CorrectedOdometry
+
+
+class Offer(NamedTuple):
+    """One measurement offered to the drift model: E(s_now) − E(s_then) ≈ measured_rad (mod 2π), and
+    what the registration said about position (`where`: opaque to this module, read by the judge)."""
+
+    s_now_m: float
+    s_then_m: float
+    measured_rad: float
+    where: tuple | None = None
+
+
+Judge = Callable[[DriftHypotheses, list[Offer]], list[bool]]  # per offer: position consistent with model
+
+
+class MonitoredDrift(DriftHypotheses):
+    """`DriftHypotheses` whose hypothesis is tested online (CUSUM over refusals) and re-fitted on alarm.
+
+    p_refuse_ok / p_refuse_wrong: refusal probability of an informative confident match under a
+    correct / a wrong model; false_alarm: α (threshold ln(1/α)); history: offers kept for the re-fit.
+    The other arguments are `DriftHypotheses`'s.
+    """
+
+    def __init__(self, max_hypotheses: int = 5, p_refuse_ok: float = 0.25, p_refuse_wrong: float = 0.75,
+                 false_alarm: float = 0.01, history: int = 400, margin: int = 1,
+                 **kwargs: float | str) -> None:
+        if not (0.0 < p_refuse_ok < p_refuse_wrong < 1.0):
+            raise ValueError(f"need 0 < p_refuse_ok ({p_refuse_ok}) < p_refuse_wrong ({p_refuse_wrong}) < 1")
+        if not (0.0 < false_alarm < 1.0) or history < 1:
+            raise ValueError(f"need 0 < false_alarm ({false_alarm}) < 1 and history ({history}) >= 1")
+        super().__init__(max_hypotheses, **kwargs)
+        self.llr_refused = math.log(p_refuse_wrong / p_refuse_ok)
+        self.llr_accepted = math.log((1.0 - p_refuse_wrong) / (1.0 - p_refuse_ok))
+        self.threshold = math.log(1.0 / false_alarm)
+        self.history = int(history)
+        self.margin = int(margin)
+        self.statistic = 0.0  # S
+        self._offers: list[Offer] = []
+        self.judge: Judge | None = None  # independent (position) evidence for the comparison
+        self._since_zero = 0  # offers (at the end of _offers) since S was last 0
+        self.n_alarms = 0
+        self.n_switches = 0
+        self.last_refit = (0, 0)  # offers the last challenger / incumbent explained
+
+    def add(self, s_now_m: float, s_then_m: float, measured_rad: float, where: tuple | None = None) -> bool:
+        """As `DriftHypotheses.add`, then the CUSUM step (informative offers only) and, on alarm, the
+        re-fit; True when the best hypothesis took the measurement."""
+        _, std = self.predict(s_now_m, np.array([s_then_m]))
+        informative = float(std[0]) <= self.best.max_std_rad
+        took = super().add(s_now_m, s_then_m, measured_rad)
+        self._offers.append(Offer(float(s_now_m), float(s_then_m), float(measured_rad), where))
+        if len(self._offers) > self.history:
+            del self._offers[0]
+        if informative:
+            self.statistic = max(0.0, self.statistic + (self.llr_accepted if took else self.llr_refused))
+        self._since_zero = 0 if self.statistic == 0.0 else min(self._since_zero + 1, len(self._offers))
+        if self.statistic >= self.threshold:
+            self._refit()
+        return took
+
+    def explained(self, model: DriftHypotheses, offers: list[Offer]) -> int:
+        """Offers whose measurement `model` predicts informatively and within its gate (min(gate_max_rad,
+        gate_sigmas · √(std² + meas_var))) and, with a judge, whose position the judge finds consistent
+        with the model."""
+        h = model.best
+        pos = self.judge(model, offers) if self.judge is not None else [True] * len(offers)
+        n = 0
+        for (s_now, s_then, m, _), ok in zip(offers, pos, strict=True):
+            if not ok:
+                continue
+            mean, std = model.predict(s_now, np.array([s_then]))
+            sd = float(std[0])
+            gate = min(h.gate_max_rad, h.gate_sigmas * math.sqrt(sd * sd + h.meas_var))
+            n += int(sd <= h.max_std_rad and abs(float(wrap_angle(m - float(mean[0])))) <= gate)
+        return n
+
+    def _replay(self, offers: list[Offer]) -> DriftHypotheses:
+        model = DriftHypotheses(self.max_hypotheses, self.split_sigmas, self.prune_margin, self.agree_rad,
+                                **self._kwargs)
+        for o in offers:
+            model.add(o.s_now_m, o.s_then_m, o.measured_rad)
+        return model
+
+    def _refit(self) -> None:
+        """Re-open the branch choice: two challengers, the offers replayed into a new `DriftHypotheses`
+        (the evidence since S left 0 first, then the older ones, newest first) and the evidence alone;
+        the one explaining more of the offers replaces the incumbent when it explains at least
+        `margin` more than the incumbent does."""
+        self.n_alarms += 1
+        k = self._since_zero
+        window, rest = self._offers[len(self._offers) - k:], self._offers[: len(self._offers) - k]
+        best, best_n = None, -1
+        for challenger in (self._replay(window + rest[::-1]), self._replay(window)):
+            n = self.explained(challenger, self._offers)
+            if n > best_n:
+                best, best_n = challenger, n
+        self.last_refit = (best_n, self.explained(self, self._offers))
+        if best is not None and best_n >= self.last_refit[1] + self.margin:
+            self.hyps, self.scores, self.split = best.hyps, best.scores, best.split
+            self.n_switches += 1
+        self.statistic = 0.0
+        self._since_zero = 0
+
+
+class PositionJudge:
+    """Position evidence for `MonitoredDrift`'s comparison: an offer's registration translation against
+    the dead reckoning corrected by the model under test (`CorrectedOdometry.trajectory`), with the
+    position factor's tolerance `drift_pos_tol_m` + (`drift_pos_per_m` + `drift_pos_lever` × predicted
+    std) × travel + `drift_pos_decay_m` (`hiermap.verify.factors.position_factor`). Heading alone cannot
+    tell a model π off with true matches from a right model with π aliases; the corrected positions
+    can (an alias 20–100 m away registers with a small offset). Offers carry `where` = (index of the
+    current frame in the store, index of the matched frame, x_m, y_m of the registration); one whose
+    current frame is not stored yet counts as consistent (heading evidence only)."""
+
+    def __init__(self, codom: CorrectedOdometry, cfg: VerifyConfig) -> None:
+        self.codom = codom
+        self.cfg = cfg
+
+    def __call__(self, model: DriftHypotheses, offers: list[Offer]) -> list[bool]:
+        cfg = self.cfg
+        pc = self.codom.trajectory(model)
+        out = []
+        for o in offers:
+            if o.where is None or o.where[0] >= len(pc):
+                out.append(True)
+                continue
+            t, j, x_m, y_m = o.where
+            rel = relative(pc[j], pc[t])
+            _, std = model.predict(o.s_now_m, np.array([o.s_then_m]))
+            tol = cfg.drift_pos_tol_m + cfg.drift_pos_decay_m + (
+                cfg.drift_pos_per_m + cfg.drift_pos_lever * float(std[0])) * max(0.0, o.s_now_m - o.s_then_m)
+            out.append(bool(np.hypot(rel[0] - x_m, rel[1] - y_m) <= tol))
+        return out
