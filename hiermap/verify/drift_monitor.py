@@ -74,6 +74,7 @@ class MonitoredDrift(DriftHypotheses):
         self.llr_refused = math.log(p_refuse_wrong / p_refuse_ok)
         self.llr_accepted = math.log((1.0 - p_refuse_wrong) / (1.0 - p_refuse_ok))
         self.threshold = math.log(1.0 / false_alarm)
+        self.min_support = math.ceil(self.threshold / self.llr_refused)  # fewest refusals raising an alarm
         self.history = int(history)
         self.margin = int(margin)
         self.statistic = 0.0  # S
@@ -127,7 +128,8 @@ class MonitoredDrift(DriftHypotheses):
         """Re-open the branch choice: two challengers, the offers replayed into a new `DriftHypotheses`
         (the evidence since S left 0 first, then the older ones, newest first) and the evidence alone;
         the one explaining more of the offers replaces the incumbent when it explains at least
-        `margin` more than the incumbent does."""
+        `margin` more than the incumbent does and at least `min_support` (the fewest refusals that can
+        raise an alarm: a re-fit is not taken on less evidence than the test needed)."""
         self.n_alarms += 1
         k = self._since_zero
         window, rest = self._offers[len(self._offers) - k:], self._offers[: len(self._offers) - k]
@@ -137,7 +139,7 @@ class MonitoredDrift(DriftHypotheses):
             if n > best_n:
                 best, best_n = challenger, n
         self.last_refit = (best_n, self.explained(self, self._offers))
-        if best is not None and best_n >= self.last_refit[1] + self.margin:
+        if best is not None and best_n >= max(self.last_refit[1] + self.margin, self.min_support):
             self.hyps, self.scores, self.split = best.hyps, best.scores, best.split
             self.n_switches += 1
         self.statistic = 0.0

@@ -34,7 +34,10 @@ the filter on every frame, in seq order:
    checks the rotation against the drift-corrected odometric heading change, and a position factor
    checks the registration's translation against the drift-corrected dead reckoning between the two
    frames (`factors`); this frame's confident match (its confidence without those two factors and
-   without the context factor) then teaches the model;
+   without the context factor) then teaches the model; the model's hypothesis is itself tested
+   (module `drift_monitor`, switch `drift_monitor`: a CUSUM over the refusals of confident
+   matches; on an alarm the branch choice is re-fitted from the recent matches and kept when it
+   explains more of them);
 6. the multi-scan context check (`context`; ours; `context_check`, off by default: on top of drift
    tracking it lowered ACES's and Infinite Corridor's recall@100%P): the refined registrations'
    confidence × a factor from the free-space consistency of the last `context_m` of scans (placed by
