@@ -52,7 +52,8 @@ class Offer(NamedTuple):
     where: tuple | None = None
 
 
-Judge = Callable[[DriftHypotheses, list[Offer]], list[bool]]  # per offer: position consistent with model
+# per offer: position consistent with the model, given its predicted drift std (rad) per offer
+Judge = Callable[[DriftHypotheses, list[Offer], np.ndarray], list[bool]]
 
 
 class MonitoredDrift(DriftHypotheses):
@@ -78,6 +79,7 @@ class MonitoredDrift(DriftHypotheses):
         self.history = int(history)
         self.margin = int(margin)
         self.statistic = 0.0  # S
+        self.level = self.threshold  # the current alarm level: h, doubled after each re-fit not taken
         self._offers: list[Offer] = []
         self.judge: Judge | None = None  # independent (position) evidence for the comparison
         self._since_zero = 0  # offers (at the end of _offers) since S was last 0
@@ -97,7 +99,7 @@ class MonitoredDrift(DriftHypotheses):
         if informative:
             self.statistic = max(0.0, self.statistic + (self.llr_accepted if took else self.llr_refused))
         self._since_zero = 0 if self.statistic == 0.0 else min(self._since_zero + 1, len(self._offers))
-        if self.statistic >= self.threshold:
+        if self.statistic >= self.level:
             self._refit()
         return took
 
@@ -106,16 +108,17 @@ class MonitoredDrift(DriftHypotheses):
         gate_sigmas · √(std² + meas_var))) and, with a judge, whose position the judge finds consistent
         with the model."""
         h = model.best
-        pos = self.judge(model, offers) if self.judge is not None else [True] * len(offers)
-        n = 0
-        for (s_now, s_then, m, _), ok in zip(offers, pos, strict=True):
-            if not ok:
-                continue
-            mean, std = model.predict(s_now, np.array([s_then]))
-            sd = float(std[0])
-            gate = min(h.gate_max_rad, h.gate_sigmas * math.sqrt(sd * sd + h.meas_var))
-            n += int(sd <= h.max_std_rad and abs(float(wrap_angle(m - float(mean[0])))) <= gate)
-        return n
+        if not offers:
+            return 0
+        pred = [model.predict(o.s_now_m, np.array([o.s_then_m])) for o in offers]
+        mean = np.array([float(m[0]) for m, _ in pred])
+        std = np.array([float(sd[0]) for _, sd in pred])
+        meas = np.array([o.measured_rad for o in offers])
+        gate = np.minimum(h.gate_max_rad, h.gate_sigmas * np.sqrt(std * std + h.meas_var))
+        ok = (std <= h.max_std_rad) & (np.abs(wrap_angle(meas - mean)) <= gate)
+        if self.judge is not None and ok.any():
+            ok &= np.asarray(self.judge(model, offers, std), bool)
+        return int(ok.sum())
 
     def _replay(self, offers: list[Offer]) -> DriftHypotheses:
         model = DriftHypotheses(self.max_hypotheses, self.split_sigmas, self.prune_margin, self.agree_rad,
@@ -142,6 +145,9 @@ class MonitoredDrift(DriftHypotheses):
         if best is not None and best_n >= max(self.last_refit[1] + self.margin, self.min_support):
             self.hyps, self.scores, self.split = best.hyps, best.scores, best.split
             self.n_switches += 1
+            self.level = self.threshold
+        else:  # the incumbent held: the next alarm needs twice the evidence (false alarm ≤ α^(2^k))
+            self.level *= 2.0
         self.statistic = 0.0
         self._since_zero = 0
 
@@ -160,18 +166,18 @@ class PositionJudge:
         self.codom = codom
         self.cfg = cfg
 
-    def __call__(self, model: DriftHypotheses, offers: list[Offer]) -> list[bool]:
+    def __call__(self, model: DriftHypotheses, offers: list[Offer], std_rad: np.ndarray) -> list[bool]:
+        """Per offer (std_rad (n,): the model's predicted drift std of each): position consistent."""
         cfg = self.cfg
         pc = self.codom.trajectory(model)
         out = []
-        for o in offers:
+        for o, sd in zip(offers, std_rad, strict=True):
             if o.where is None or o.where[0] >= len(pc):
                 out.append(True)
                 continue
             t, j, x_m, y_m = o.where
             rel = relative(pc[j], pc[t])
-            _, std = model.predict(o.s_now_m, np.array([o.s_then_m]))
             tol = cfg.drift_pos_tol_m + cfg.drift_pos_decay_m + (
-                cfg.drift_pos_per_m + cfg.drift_pos_lever * float(std[0])) * max(0.0, o.s_now_m - o.s_then_m)
+                cfg.drift_pos_per_m + cfg.drift_pos_lever * float(sd)) * max(0.0, o.s_now_m - o.s_then_m)
             out.append(bool(np.hypot(rel[0] - x_m, rel[1] - y_m) <= tol))
         return out
