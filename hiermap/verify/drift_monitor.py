@@ -15,17 +15,23 @@ p0 the refusal probability of a confident match under a correct model (the alias
 wrong one. An alarm is raised when S ≥ h = ln(1/α). Under H0 (independent offers refused with
 probability ≤ p0) the likelihood ratio is a non-negative supermartingale, so each excursion of S
 from 0 reaches h with probability ≤ α (Ville's inequality) and the mean number of informative offers
-between false alarms is ≥ 1/α (Lorden 1971). Aliases come in runs, so the real rate is higher; a
-false alarm costs a re-fit, not a wrong model (the re-fit only wins by explaining more).
+between false alarms is ≥ 1/α (Lorden 1971). Aliases come in runs (Infinite Corridor's 180° ones),
+so the real rate is higher; a false alarm costs a re-fit, not a wrong model (the re-fit only wins by
+explaining more), and after each re-fit the incumbent survives the alarm level doubles (the next
+false alarm then has probability ≤ α^(2^k)), back to h after a switch.
 
-On an alarm the branch choice is re-opened: a challenger `DriftHypotheses` is built from scratch
-from the recent offers (at most `history`), the ones since S last left 0 first (CUSUM's estimate of
-the change point: the evidence against the incumbent), then the rest in their order, so the gates
-and the 2π-branch split are decided by the new evidence rather than by the early matches. Each model
-is scored by the number of those offers it explains (informative prediction, within its gate); the
-challenger replaces the incumbent's hypotheses only when it explains strictly more. S restarts at 0.
-Deterministic: no randomness, the order of the replay is fixed. Cost: one replay of ≤ `history`
-offers (each as `DriftHypotheses.add`) per alarm.
+On an alarm the branch choice is re-opened: two challengers are built from scratch as new
+`DriftHypotheses` from the recent offers (at most `history`): (a) the offers since S last left 0
+(CUSUM's estimate of the change point: the evidence against the incumbent) first, then the older
+ones, newest first, so the gates and the 2π-branch split are decided by the new evidence rather
+than by the early matches; (b) the evidence alone. Each model is scored by the offers it explains:
+informative prediction, measurement within its gate and, with a judge (`PositionJudge`, the
+verifier's), the registration's translation consistent with the dead reckoning corrected by that
+model. The better challenger replaces the incumbent's hypotheses when it explains at least `margin`
+more offers and at least ⌈h / ln(p1/p0)⌉ (the fewest refusals that raise an alarm). S restarts at 0.
+Deterministic: no randomness, the order of the replay is fixed. Cost: per alarm, two replays of ≤
+`history` offers (each as `DriftHypotheses.add`) and three scorings (0.3–1 s on Infinite Corridor's
+1.9 km with 400 offers; nothing between alarms but one prediction per offer).
 """
 
 from __future__ import annotations
