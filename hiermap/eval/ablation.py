@@ -60,6 +60,8 @@ DEFAULT_VARIANTS: dict[str, dict[str, Any]] = {
     "verify-no-drift": {"verify.drift_tracking": False},
     "verify-no-drift-position": {"verify.drift_position_check": False},
     "verify-no-drift-naming": {"verify.nearest_drift_corrected": False},
+    # session 7's consistency check of the drift hypothesis off (hiermap.verify.drift_monitor)
+    "verify-no-drift-monitor": {"verify.drift_monitor": False},
     # the two opt-ins switched on (§5 steps 8–9; 0.03 rad is the value docs/evaluation.md §7 reports)
     "verify+context": {"verify.context_check": True},
     "verify+box-reg-std": {"verify.drift_box_reg_std_rad": 0.03},
