@@ -73,16 +73,16 @@ def check_frame(frame: Frame, last_seq: int | None, n_beams: int | None) -> None
         raise FrameRejected(seq, f"odom_delta={frame.odom_delta!r} must be 3 finite numbers (dx, dy, dtheta)")
 
 
-def check_motion(frame: Frame, first: bool, max_step_m: float) -> np.ndarray:
-    """(3,) odometry step (dx m, dy m, dθ rad) the segmenter applies to `frame`: zero for the first
-    frame of a stream. Raises FrameRejected when it is longer than `max_step_m`. With `check_frame`,
-    every reason the segmenter refuses a frame (the eigenspace stage asks before it projects a frame
-    ahead of its label)."""
+def check_motion(frame: Frame, first: bool, max_step_m: float) -> tuple[np.ndarray, float]:
+    """The odometry step the segmenter applies to `frame`, (3,) (dx m, dy m, dθ rad), and its length
+    in m: zero for the first frame of a stream. Raises FrameRejected when it is longer than
+    `max_step_m`. With `check_frame`, every reason the segmenter refuses a frame (the eigenspace stage
+    asks before it projects a frame ahead of its label)."""
     delta = np.zeros(3) if first else np.asarray(frame.odom_delta, dtype=np.float64)
     step_m = float(np.hypot(delta[0], delta[1]))
     if step_m > max_step_m:
         raise FrameRejected(frame.seq, f"odometry step {step_m:.1f} m > max_step_m={max_step_m}")
-    return delta
+    return delta, step_m
 
 
 class Segmenter:
@@ -108,8 +108,7 @@ class Segmenter:
         """Label one frame; raises FrameRejected (state untouched) on a bad frame."""
         check_frame(frame, self._last_seq, self._n_beams)
         cfg = self.cfg
-        delta = check_motion(frame, self._last_seq is None, cfg.max_step_m)
-        step_m = float(np.hypot(delta[0], delta[1]))
+        delta, step_m = check_motion(frame, self._last_seq is None, cfg.max_step_m)
         z, n_bad = clean_ranges(frame.ranges_m, frame.max_range_m)
         sig = wavelet_signature(z, cfg.wavelet_level)
         # --- all checks passed: commit state ---

@@ -69,9 +69,12 @@ class DriftHypotheses:
     def drift_at(self, s_m: np.ndarray) -> np.ndarray:
         return self.best.drift_at(s_m)
 
-    def add(self, s_now_m: float, s_then_m: float, measured_rad: float) -> bool:
+    n_switches = 0  # re-fits that replaced the hypotheses (`drift_monitor.MonitoredDrift`; none here)
+
+    def add(self, s_now_m: float, s_then_m: float, measured_rad: float, where: tuple | None = None) -> bool:
         """Offer a measurement to every hypothesis (splitting on the first ambiguous one); True when the
-        best hypothesis (after the update) took it."""
+        best hypothesis (after the update) took it. `where`: what the registration said about
+        position, for a subclass that tests the hypothesis (`MonitoredDrift`); unused here."""
         if not self.split and self.max_hypotheses > 1:
             h = self.hyps[0]
             mean, std = h.predict(s_now_m, np.array([s_then_m]))

@@ -45,6 +45,7 @@ import numpy as np
 from hiermap.se2 import relative, wrap_angle
 from hiermap.verify.config import VerifyConfig
 from hiermap.verify.drift_branches import DriftHypotheses
+from hiermap.verify.factors import position_tolerance_m
 from hiermap.verify.passes import CorrectedOdometry
 
 
@@ -161,12 +162,12 @@ class MonitoredDrift(DriftHypotheses):
 class PositionJudge:
     """Position evidence for `MonitoredDrift`'s comparison: an offer's registration translation against
     the dead reckoning corrected by the model under test (`CorrectedOdometry.trajectory`), with the
-    position factor's tolerance `drift_pos_tol_m` + (`drift_pos_per_m` + `drift_pos_lever` × predicted
-    std) × travel + `drift_pos_decay_m` (`hiermap.verify.factors.position_factor`). Heading alone cannot
-    tell a model π off with true matches from a right model with π aliases; the corrected positions
-    can (an alias 20–100 m away registers with a small offset). Offers carry `where` = (index of the
-    current frame in the store, index of the matched frame, x_m, y_m of the registration); one whose
-    current frame is not stored yet counts as consistent (heading evidence only)."""
+    position factor's tolerance (`hiermap.verify.factors.position_tolerance_m`) + `drift_pos_decay_m`.
+    Heading alone cannot tell a model π off with true matches from a right model with π aliases; the
+    corrected positions can (an alias 20–100 m away registers with a small offset). Offers carry
+    `where` = (index of the current frame in the store, index of the matched frame, x_m, y_m of the
+    registration); one whose current frame is not stored yet counts as consistent (heading evidence
+    only)."""
 
     def __init__(self, codom: CorrectedOdometry, cfg: VerifyConfig) -> None:
         self.codom = codom
@@ -183,7 +184,7 @@ class PositionJudge:
                 continue
             t, j, x_m, y_m = o.where
             rel = relative(pc[j], pc[t])
-            tol = cfg.drift_pos_tol_m + cfg.drift_pos_decay_m + (
-                cfg.drift_pos_per_m + cfg.drift_pos_lever * float(sd)) * max(0.0, o.s_now_m - o.s_then_m)
+            gone_m = max(0.0, o.s_now_m - o.s_then_m)
+            tol = position_tolerance_m(cfg, float(sd), gone_m) + cfg.drift_pos_decay_m
             out.append(bool(np.hypot(rel[0] - x_m, rel[1] - y_m) <= tol))
         return out

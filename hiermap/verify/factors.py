@@ -82,6 +82,13 @@ def fused_heading(q: Query, i: int, pose: np.ndarray) -> np.ndarray:
     return out
 
 
+def position_tolerance_m(cfg: VerifyConfig, std_rad: float, gone_m: float) -> float:
+    """The disagreement (m) accepted between a registration's translation and the drift-corrected dead
+    reckoning over `gone_m` of travel at a predicted drift std `std_rad`: `drift_pos_tol_m` +
+    (`drift_pos_per_m` + `drift_pos_lever` × std) × travel (the factor decays beyond it)."""
+    return cfg.drift_pos_tol_m + (cfg.drift_pos_per_m + cfg.drift_pos_lever * std_rad) * gone_m
+
+
 def position_factor(q: Query, i: int, pose: np.ndarray) -> float:
     """The position factor of a registration pose (3,) onto stored frame i (drift tracking on); see the
     module docstring."""
@@ -91,5 +98,5 @@ def position_factor(q: Query, i: int, pose: np.ndarray) -> float:
     _, std = q.drift.predict(q.travel_m, np.array([q.store.travelled_m[i]]))
     pred = q.codom.relative_pose(i, q.pose, q.travel_m, q.drift)
     e = float(np.hypot(pred[0] - pose[0], pred[1] - pose[1]))
-    d = cfg.drift_pos_tol_m + (cfg.drift_pos_per_m + cfg.drift_pos_lever * float(std[0])) * gone
+    d = position_tolerance_m(cfg, float(std[0]), gone)
     return float(np.exp(-(max(0.0, e - d) / cfg.drift_pos_decay_m) ** 2))

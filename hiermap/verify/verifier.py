@@ -90,19 +90,20 @@ class Verifier:
         self._codom: CorrectedOdometry | None = None  # drift-corrected dead reckoning (hiermap.verify.passes)
         if cfg.drift_tracking:
             self._codom = CorrectedOdometry(self.store)
-            kind = MonitoredDrift if cfg.drift_monitor else DriftHypotheses
-            extra = dict(p_refuse_ok=cfg.drift_monitor_p0, p_refuse_wrong=cfg.drift_monitor_p1,
-                         false_alarm=cfg.drift_monitor_alpha,
-                         history=cfg.drift_monitor_history,
-                         margin=cfg.drift_monitor_margin) if cfg.drift_monitor else {}
-            self.drift = kind(
-                cfg.drift_hypotheses, **extra, knot_m=cfg.drift_knot_m,
-                rate_prior_rad_per_m=cfg.drift_rate_prior_rad_per_m,
+            drift_args = dict(
+                knot_m=cfg.drift_knot_m, rate_prior_rad_per_m=cfg.drift_rate_prior_rad_per_m,
                 drift_walk_rad_per_sqrt_m=cfg.drift_walk_rad_per_sqrt_m, rate_walk=cfg.drift_rate_walk,
                 meas_std_rad=cfg.drift_meas_std_rad, max_std_rad=cfg.drift_max_std_rad,
                 gate_max_rad=cfg.drift_gate_rad)
-            if isinstance(self.drift, MonitoredDrift):
-                self.drift.judge = PositionJudge(self._codom, cfg)
+            if cfg.drift_monitor:
+                monitored = MonitoredDrift(
+                    cfg.drift_hypotheses, p_refuse_ok=cfg.drift_monitor_p0,
+                    p_refuse_wrong=cfg.drift_monitor_p1, false_alarm=cfg.drift_monitor_alpha,
+                    history=cfg.drift_monitor_history, margin=cfg.drift_monitor_margin, **drift_args)
+                monitored.judge = PositionJudge(self._codom, cfg)
+                self.drift = monitored
+            else:
+                self.drift = DriftHypotheses(cfg.drift_hypotheses, **drift_args)
 
     def _check(self, frame: Frame, label: Label, belief: Belief) -> None:
         seq = int(frame.seq)
@@ -145,14 +146,11 @@ class Verifier:
         if self.drift is not None and matched and self._plain_conf >= cfg.drift_min_conf:
             j = self._matched_index
             m = float(wrap_angle(odom[2] - self.store.odom_heading_of(j) - ver.T_matched_scan[2]))
-            n_before, switches = self.drift.n_measurements, getattr(self.drift, "n_switches", 0)
-            if isinstance(self.drift, MonitoredDrift):
-                T = ver.T_matched_scan
-                self.drift.add(q.travel_m, self.store.travelled_m[j], m, (len(self.store), j, T[0], T[1]))
-            else:
-                self.drift.add(q.travel_m, self.store.travelled_m[j], m)
+            n_before, switches = self.drift.n_measurements, self.drift.n_switches
+            T = ver.T_matched_scan
+            self.drift.add(q.travel_m, self.store.travelled_m[j], m, (len(self.store), j, T[0], T[1]))
             if self._codom is not None and (self.drift.split or self.drift.n_measurements != n_before
-                                            or getattr(self.drift, "n_switches", 0) != switches):
+                                            or self.drift.n_switches != switches):
                 self._codom.refresh(self.drift)
         self.store.add(frame.seq, label.node_id, label.travelled_m, desc, pts, prof, float(odom[2]),
                        (float(odom[0]), float(odom[1])), q.chain)
