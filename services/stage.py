@@ -83,7 +83,6 @@ RESYNC_RETRIES = 3
 REPAIR_MAX_S = 30.0  # longest wait between two history re-fetches of a chain that stays broken
 
 
-
 @dataclass(frozen=True)
 class Input:
     """One subscribed key. `joined` inputs are joined on seq; others go to `on_side` as they arrive."""
@@ -117,7 +116,9 @@ class StageLogic:
         return tuple(name for name, spec in self.inputs().items() if spec.joined)
 
     def ready(self, seq: int, parts: dict[str, Any]) -> bool:
-        """Extra release rule beyond "every required part is there" (e.g. an optional part)."""
+        """Extra release rule beyond "every required part is there" (e.g. an optional part). Asked
+        again at every input and, while a seq waits, at every tick of the inbox (50 ms), so it may
+        depend on time (verify's `BurstGate`)."""
         return True
 
     def guard_for(self, stream: str) -> VehicleGuard | None:
@@ -430,6 +431,8 @@ class StageRuntime:
                 self._maybe_resync()
                 self._maybe_diag()
                 continue
+            if self.joiner.pending:  # a `ready` rule that depends on time is asked again at each tick
+                self._drain_ready()
             self.logic.idle(self)
             self._maybe_resync()
             self._maybe_repair()

@@ -17,18 +17,29 @@ segmenter rejected has no label and no belief: the chains jump over it and the j
 from seq 0 (services/stage.py), rebuilds the verifier's store by recomputing every seq, and
 republishes from seq 0 (downstream drops the duplicates).
 
+Bursts (`BurstGate`): while beliefs arrive faster than `defer_above_hz` (200 Hz by default, above
+any laser's scan rate: a replay faster than real time, or a catch-up), the stage holds its queue
+instead of verifying in the gaps of the frame → belief path, and works it off when the burst ends (no
+belief for about 0.16 s) or when the backlog reaches `defer_max_backlog` frames. SCHED_IDLE alone
+still cost a `--rate max` replay throughput (the ICP ran in every idle gap of the pipeline, evicting
+the hot stages' caches and starving verify's own zenoh threads); the verifications come out in the
+same order with the same values, only later (docs/services.md, "Verify holds bursts").
+
 With `verify.enabled: false` in the pipeline config the process runs but publishes nothing (the
 offline pipeline then has no verifications either); diag `verify_enabled` says which.
 
 Diag counters: `verify_enabled`, `verified` (frames with a claim checked: node_id != -1),
 `verify_ms_total` (CPU time of `Verifier.step`, ms), `belief_seq` (newest belief received) and
-`lag_frames` (belief_seq − last verified seq: how far the verifier trails the filter).
+`lag_frames` (belief_seq − last verified seq: how far the verifier trails the filter), `bursts_deferred`
+(holds begun) and `deferred_ms_total` (wall time held).
 """
 
 from __future__ import annotations
 
 import logging
 import time
+from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 from pydantic import Field
@@ -49,11 +60,58 @@ class VerifySettings(ServiceSettings):
         300_000, ge=16, description="Bounded inbox (3 samples per frame): the backlog verify may trail by."
     )
 
+    defer_above_hz: float = Field(
+        200.0,
+        ge=0,
+        description="Hold the queue while beliefs arrive faster than this (a replay faster than real "
+        "time) and verify when the burst ends; 0: never hold.",
+    )
+    defer_max_backlog: int = Field(
+        10_000, ge=1, description="Verify anyway once this many frames wait (bounds a held queue)."
+    )
+
+
+class BurstGate:
+    """Says whether to hold off-path work: while the last `window` arrivals came faster than
+    `above_hz` (they span less than window/above_hz seconds, up to now) and fewer than `max_backlog`
+    frames wait. A paced stream never holds it (75 Hz: 32 beliefs span 0.43 s > 0.16 s)."""
+
+    def __init__(
+        self, above_hz: float, max_backlog: int, window: int = 32, clock: Callable[[], float] = time.monotonic
+    ):
+        self.span_s = window / above_hz if above_hz > 0 else 0.0
+        self.max_backlog = max_backlog
+        self.clock = clock
+        self.times: deque[float] = deque(maxlen=window)
+        self.bursts = 0  # holds begun
+        self.held_s = 0.0  # wall time held, summed
+        self._held_since: float | None = None
+
+    def arrived(self) -> None:
+        self.times.append(self.clock())
+
+    def hold(self, backlog: int) -> bool:
+        now = self.clock()
+        times = self.times
+        held = (
+            self.span_s > 0
+            and backlog < self.max_backlog
+            and len(times) == times.maxlen
+            and now - times[0] < self.span_s
+        )
+        if held and self._held_since is None:
+            self.bursts += 1
+            self._held_since = now
+        elif not held and self._held_since is not None:
+            self.held_s += now - self._held_since
+            self._held_since = None
+        return held
+
 
 class VerifyStage(StageLogic):
     name = "verify"
 
-    def __init__(self, settings: ServiceSettings, keys: Any):
+    def __init__(self, settings: VerifySettings, keys: Any):
         from hiermap.verify import Verifier
 
         cfg = load_pipeline_config(settings.pipeline_config)
@@ -66,6 +124,7 @@ class VerifyStage(StageLogic):
         self.step_ms = 0.0
         self.belief_seq = -1
         self.last_seq = -1
+        self.gate = BurstGate(settings.defer_above_hz, settings.defer_max_backlog)
 
     def inputs(self) -> dict[str, Input]:
         return {
@@ -80,6 +139,10 @@ class VerifyStage(StageLogic):
     def validate(self, stream: str, msg: Any) -> None:
         if stream == "belief":
             self.belief_seq = max(self.belief_seq, int(msg.seq))
+            self.gate.arrived()
+
+    def ready(self, seq: int, parts: dict[str, Any]) -> bool:
+        return not self.gate.hold(self.belief_seq - seq)
 
     def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
         self.last_seq = seq
@@ -101,3 +164,5 @@ class VerifyStage(StageLogic):
         runtime.diag.extra["verify_ms_total"] = int(self.step_ms)
         runtime.diag.extra["belief_seq"] = self.belief_seq
         runtime.diag.extra["lag_frames"] = max(self.belief_seq - self.last_seq, 0)
+        runtime.diag.extra["bursts_deferred"] = self.gate.bursts
+        runtime.diag.extra["deferred_ms_total"] = int(self.gate.held_s * 1e3)

@@ -464,6 +464,42 @@ def test_verify_stage_adapter_equals_the_pipeline_and_stays_quiet_when_disabled(
         stage.guard_for("belief").check("belief", m.Belief.from_core(outs[0].belief, vehicle="ugv9"))
 
 
+def test_burst_gate_holds_a_burst_until_it_ends_and_never_a_paced_stream() -> None:
+    """Verify's queue is held while beliefs come faster than `above_hz`, released once no belief
+    came for window/above_hz seconds or when the backlog reaches its bound; 75 Hz never holds."""
+    from services.verify import BurstGate
+
+    now = [0.0]
+    clock = lambda: now[0]  # noqa: E731
+    paced = BurstGate(200.0, 1000, clock=clock)
+    for _ in range(300):  # a live 75 Hz sensor, however far verify trails
+        now[0] += 1 / 75
+        paced.arrived()
+        assert not paced.hold(backlog=500)
+    assert paced.bursts == 0
+
+    gate = BurstGate(200.0, 1000, clock=clock)
+    t0 = now[0]
+    held = []
+    for _ in range(100):  # a --rate max replay: 1000 beliefs/s
+        now[0] += 0.001
+        gate.arrived()
+        held.append(gate.hold(backlog=10))
+    assert held.index(True) == 31 and all(held[31:])  # from the 32nd belief on
+    assert not gate.hold(backlog=1000)  # the backlog bound: verify anyway
+    assert gate.hold(backlog=999)
+    t_last = now[0]
+    while gate.hold(backlog=10):  # the burst is over: held until 32 beliefs span 0.16 s
+        now[0] += 0.01
+    assert now[0] - t_last == pytest.approx(0.16 - 0.031, abs=0.011)
+    # held from the 32nd belief (t0 + 0.032) to now, in two holds: the bound ended the first
+    assert gate.bursts == 2 and gate.held_s == pytest.approx(now[0] - (t0 + 0.032), abs=1e-9)
+    off = BurstGate(0.0, 1000, clock=clock)  # defer_above_hz 0: never held
+    for _ in range(100):
+        off.arrived()
+        assert not off.hold(backlog=10)
+
+
 def test_hop_trace_is_off_by_default_and_dumps_its_events(tmp_path, monkeypatch) -> None:
     from services.common import HopTrace
 

@@ -111,6 +111,9 @@ def test_rate_max_equals_offline_and_serves_late_joiners(tmp_path, offline_refer
         hot = ("segmentation", "eigenspace", "bayes")
         assert all(counters[n].get("batches_received", 0) > 0 for n in hot)
         assert {n: c.get("repairs", 0) for n, c in counters.items()} == {n: 0 for n in counters}
+        # the same burst made verify hold its queue (services/verify.py, BurstGate) and work it off
+        # once the beliefs stopped: its verifications above are still exactly the offline ones
+        assert verify["bursts_deferred"] >= 1 and verify["deferred_ms_total"] > 0
         # the lcai map query: the unoptimized chain over every submap so far
         config = system.observer.latest("hiermap/ugv1/query/map")
         n_submaps = ref["label"][-1].submap_id + 1
