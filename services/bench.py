@@ -141,6 +141,7 @@ def verify_figures(system: Any, last_seq: int, frames: int, timeout_s: float) ->
         "latency_p99_ms": d.latency_p99_ms,
         "step_ms": d.counters.get("verify_ms_total", 0) / processed,
         "verified": int(d.counters.get("verified", 0)),
+        "held_s": d.counters.get("deferred_ms_total", 0) / 1e3,
     }
 
 
@@ -248,6 +249,7 @@ def verify_table(thr: dict[str, float], lat: dict[str, float], hz: float) -> Any
         ("latency p99 ms", "latency_p99_ms", "{:.2f}"),
         ("Verifier.step CPU ms/frame", "step_ms", "{:.2f}"),
         ("frames verified (a claim checked)", "verified", "{:.0f}"),
+        ("queue held through bursts, s (BurstGate)", "held_s", "{:.2f}"),
     ]
     for name, key, fmt in rows:
         table.add_row(name, fmt.format(thr[key]), fmt.format(lat[key]))
