@@ -81,6 +81,7 @@ RESYNC_CONFIRM_S = 2.0  # the second resync after a burst of triggers
 RESYNC_TIMEOUT_S = 10.0  # a resync query that gets no final reply by then is retried (see get_all)
 RESYNC_RETRIES = 3
 REPAIR_MAX_S = 30.0  # longest wait between two history re-fetches of a chain that stays broken
+SLICE_S = 0.05  # longest run of `process` calls before the loop drains its inbox again
 
 
 @dataclass(frozen=True)
@@ -300,7 +301,7 @@ class StageRuntime:
                 continue
             first = joiner.chain.get(stream, done_default) + 1 if spec.joined else 0
             self._feed(stream, self.fetch(spec.key, first), recovered=True)
-        self._drain_ready()
+        self._drain_ready(slice_s=None)
         self.logic.resync(self)
         if self._timed_out and self._retries < RESYNC_RETRIES:
             self._retries += 1  # some queryable never finalized the query (seen once in ~20 restarts)
@@ -386,7 +387,7 @@ class StageRuntime:
                     first,
                 )
             self._feed(stream, items, recovered=first > 0)
-        self._drain_ready()
+        self._drain_ready(slice_s=None)  # all of it before the liveliness token says "up"
 
     def _maybe_repair(self) -> None:
         """A chain that stays broken (a sample lost before subscriptions matched, a router restart)
@@ -431,13 +432,14 @@ class StageRuntime:
                 self._maybe_resync()
                 self._maybe_diag()
                 continue
-            if self.joiner.pending:  # a `ready` rule that depends on time is asked again at each tick
-                self._drain_ready()
+            # a seq still held by a `ready` rule that depends on time is asked again at each tick;
+            # a slice that ended with more ready goes on without waiting
+            more = self._drain_ready() if self.joiner.pending else False
             self.logic.idle(self)
             self._maybe_resync()
             self._maybe_repair()
             self._maybe_diag()
-            if not self.stop.is_set():
+            if not self.stop.is_set() and not more:
                 woken = inbox.wait(self._wait_stream())
                 if self.batch_s:
                     self.stop.wait(self.batch_s)
@@ -493,8 +495,13 @@ class StageRuntime:
             return True
         return False
 
-    def _drain_ready(self) -> None:
+    def _drain_ready(self, slice_s: float | None = SLICE_S) -> bool:
+        """Process the seqs the joiner releases, in order, for at most `slice_s` (None: all); True
+        when it stopped at the slice's end (more may be ready): the loop then drains its inbox and
+        comes back without waiting, so a stage with a long backlog (verify) still sees what arrives."""
         trace = self.trace
+        end = time.monotonic() + slice_s if slice_s is not None else float("inf")
+        more = False
         for seq, parts in self.joiner.pop_ready():
             if trace is not None:
                 trace.mark("p0", seq)
@@ -506,14 +513,18 @@ class StageRuntime:
             self._publish_all(outs, flush=False)
             self.diag.processed += 1
             self.diag.last_seq = seq
-            self._last_progress = time.monotonic()
+            now = self._last_progress = time.monotonic()
             t0 = self._recv_time.pop(seq, None)
             if t0 is not None:
-                self.diag.latency_ms.append((time.monotonic() - t0) * 1e3)
+                self.diag.latency_ms.append((now - t0) * 1e3)
+            if now > end:
+                more = True
+                break
         head = self.joiner.head() if self._early_parts else None
         if head is not None and head[0] > self._early_seq and all(x in head[1] for x in self._early_parts):
             self._early(*head)  # the next seq in line, before its other parts arrive
         self.flush()
+        return more
 
     def _early(self, seq: int, parts: dict[str, Any]) -> None:
         """Run the stage's `early` hook on the next seq in line (once). Its parts are compared with

@@ -253,6 +253,37 @@ def test_a_forged_first_frame_neither_sets_the_size_reference_nor_locks_the_stre
     assert again.logic.guard.ref_seq == {"frame": 0}
 
 
+def test_drain_ready_works_in_time_slices_but_catch_up_takes_all() -> None:
+    """`_drain_ready` stops after its slice (here 0 s: one seq per call) and says more may be ready,
+    so a stage with a long backlog (verify) drains its inbox between slices; the order is the seq
+    order whatever the slices; `slice_s=None` (catch-up, resync) processes everything at once."""
+    from schemas.keys import Keys
+    from services.stage import StageLogic, StageRuntime
+
+    class Probe(StageLogic):
+        name = "probe"
+
+        def __init__(self) -> None:
+            self.seen: list[int] = []
+
+        def required(self) -> tuple[str, ...]:
+            return ("x",)
+
+        def process(self, seq: int, parts: dict[str, Any]) -> list[tuple[str, Any]]:
+            self.seen.append(seq)
+            return []
+
+    runtime = StageRuntime(Probe(), ServiceSettings(), Keys())
+    skips = _Sent()
+    runtime.outputs, runtime.skip_output = {"skip": skips}, skips
+    for seq in range(6):
+        runtime.joiner.add("x", seq, object(), seq - 1)
+    assert runtime._drain_ready(slice_s=0.0) and runtime.logic.seen == [0]
+    assert runtime._drain_ready(slice_s=0.0) and runtime.logic.seen == [0, 1]
+    assert not runtime._drain_ready(slice_s=None) and runtime.logic.seen == list(range(6))
+    assert not runtime._drain_ready() and not runtime.joiner.pending
+
+
 def _eig(seq: int, lam: int) -> Any:
     e = type("EigenFrame", (), {})()
     e.__dict__.update(vehicle="ugv1", seq=seq, w=np.zeros(lam))
