@@ -32,6 +32,11 @@ Skip markers: a seq whose parts the guard refuses at consume time, or whose `pro
 (journaled like any output), so the ingest can release the credit of a frame that will never get a
 belief.
 
+Slices: `_drain_ready` runs `process` on released seqs for at most `SLICE_S` (50 ms), then the loop
+drains the inbox and comes back without waiting, so a stage working off a long backlog (verify after
+a burst) still takes in what arrives; catch-up and resync process everything at once. A seq held by
+a time-dependent `ready` rule (verify's burst gate) is asked again at every tick of the inbox.
+
 Batching under back-pressure: the outputs of every seq released in one `_drain_ready` are staged
 (journaled at once, each with its chain link) and flushed at its end, so a stage that finds several
 seqs ready publishes them as one batch sample per key (`schemas.batch`; `Output.flush`); at a paced
