@@ -392,7 +392,7 @@ class StageRuntime:
                     first,
                 )
             self._feed(stream, items, recovered=first > 0)
-        self._drain_ready(slice_s=None)  # all of it before the liveliness token says "up"
+        self._drain_ready(slice_s=None)  # all it releases before the liveliness token says "up"
 
     def _maybe_repair(self) -> None:
         """A chain that stays broken (a sample lost before subscriptions matched, a router restart)

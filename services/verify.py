@@ -15,7 +15,8 @@ whole pipeline to the verifier's pace. A frame the
 segmenter rejected has no label and no belief: the chains jump over it and the joiner drops it, as
 `run_batch(skip_rejected=True)` does. After kill -9 / restart it re-fetches the three inputs' history
 from seq 0 (services/stage.py), rebuilds the verifier's store by recomputing every seq, and
-republishes from seq 0 (downstream drops the duplicates).
+republishes from seq 0 (downstream drops the duplicates); to the burst gate below that history is a
+burst, so the recomputing starts once the liveliness token is up, about 0.16 s after the catch-up.
 
 Bursts (`BurstGate`): while beliefs arrive faster than `defer_above_hz` (200 Hz by default, above
 any laser's scan rate: a replay faster than real time, or a catch-up), the stage holds its queue
