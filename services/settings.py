@@ -66,8 +66,8 @@ def load_settings(cls: type[ServiceSettings], **overrides: object) -> ServiceSet
         if errors:
             first = errors()[0]
             loc = ".".join(str(p) for p in first["loc"])
-            raise ConfigError(
-                f"setting {loc}={first.get('input')!r}: {first['msg']} (CLI --{loc.replace('_', '-')} "
-                f"or env HIERMAP_{loc.upper()})"
-            ) from None
+            where = f"env HIERMAP_{loc.upper()}"  # a field the command line has no option for: env only
+            if loc in overrides:
+                where = f"CLI --{loc.replace('_', '-')} or {where}"
+            raise ConfigError(f"setting {loc}={first.get('input')!r}: {first['msg']} ({where})") from None
         raise ConfigError(str(exc)) from None

@@ -105,6 +105,12 @@ def test_settings_from_env_and_cli_with_one_line_errors(monkeypatch) -> None:
         load_settings(ServiceSettings, vehicle="a/b")
     with pytest.raises(ConfigError, match="replay"):
         load_settings(ServiceSettings, replay="x.mcap")  # an ingest option given to another service
+    # a setting the command line has no option for is named by its environment variable only
+    from services.verify import VerifySettings
+
+    monkeypatch.setenv("HIERMAP_DEFER_ABOVE_HZ", "fast")
+    with pytest.raises(ConfigError, match=r"defer_above_hz='fast'.*\(env HIERMAP_DEFER_ABOVE_HZ\)$"):
+        load_settings(VerifySettings, vehicle=None)
 
 
 def test_history_selector_parameters() -> None:
