@@ -504,7 +504,7 @@ def test_verify_stage_adapter_equals_the_pipeline_and_stays_quiet_when_disabled(
 def test_burst_gate_holds_a_burst_until_it_ends_and_never_a_paced_stream() -> None:
     """Verify's queue is held while beliefs come faster than `above_hz`, released once no belief
     came for window/above_hz seconds or when the backlog reaches its bound; 75 Hz never holds."""
-    from services.verify import BurstGate
+    from services.burst import BurstGate
 
     now = [0.0]
     clock = lambda: now[0]  # noqa: E731
