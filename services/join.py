@@ -17,6 +17,7 @@ already pending. Memory is bounded by the flow-control window upstream plus `max
 
 from __future__ import annotations
 
+import heapq
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -38,6 +39,7 @@ class SeqJoiner:
         self._ready = ready or (lambda seq, parts: True)
         self.max_pending = max_pending
         self.pending: dict[int, Parts] = {}
+        self._heap: list[int] = []  # the pending seqs (and consumed ones, dropped lazily): `_oldest`
         self.prevs: dict[int, dict[str, int | None]] = {}
         self._held: dict[str, int] = {}  # per stream: pending seqs holding a part of it (`_skipped`)
         self.chain: dict[str, int] = {}  # per required stream: last seq consumed (released or skipped)
@@ -50,12 +52,15 @@ class SeqJoiner:
         if seq <= self.chain.get(stream, -1) or (self.last_seq is not None and seq <= self.last_seq):
             self.duplicates += 1
             return False
-        parts = self.pending.setdefault(seq, {})
+        parts = self.pending.get(seq)
+        if parts is None:
+            parts = self.pending[seq] = {}
+            heapq.heappush(self._heap, seq)
         if stream in parts:
             self.duplicates += 1
             return False
         if len(self.pending) > self.max_pending:
-            oldest = min(self.pending)
+            oldest = self._oldest()
             raise JoinOverflow(
                 f"{len(self.pending)} seqs pending (oldest {oldest} waits for "
                 f"{[r for r in self.required if r not in self.pending[oldest]]}); "
@@ -65,6 +70,15 @@ class SeqJoiner:
         self._held[stream] = self._held.get(stream, 0) + 1
         self.prevs.setdefault(seq, {})[stream] = prev
         return True
+
+    def _oldest(self) -> int:
+        """The smallest pending seq (there is one), in O(log n): a catch-up feeds a whole history
+        before the first release, and `min(self.pending)` at every release was quadratic (30,000
+        seqs: 9.4 s)."""
+        heap, pending = self._heap, self.pending
+        while heap[0] not in pending:
+            heapq.heappop(heap)
+        return heap[0]
 
     def _linked(self, seq: int) -> bool:
         prevs = self.prevs.get(seq, {})
@@ -103,7 +117,7 @@ class SeqJoiner:
     def pop_ready(self) -> Iterator[tuple[int, Parts]]:
         """Release complete seqs, smallest first; stop at the first incomplete one."""
         while self.pending:
-            seq = min(self.pending)
+            seq = self._oldest()
             parts = self.pending[seq]
             if not self._linked(seq):
                 return
@@ -122,7 +136,7 @@ class SeqJoiner:
         consumed, its chain unbroken, not skipped), for a stage's `early` hook; None otherwise."""
         if not self.pending:
             return None
-        seq = min(self.pending)
+        seq = self._oldest()
         parts = self.pending[seq]
         if not self._linked(seq) or self._skipped(seq, parts):
             return None
@@ -133,7 +147,7 @@ class SeqJoiner:
         `prev` is not the last seq consumed on its stream: something was lost); None otherwise."""
         if not self.pending:
             return None
-        seq = min(self.pending)
+        seq = self._oldest()
         if self._linked(seq):
             return None
         return min((self.chain.get(r, -1) for r in self.required), default=-1) + 1
@@ -142,5 +156,5 @@ class SeqJoiner:
         """The oldest pending seq and the parts it still lacks (for diagnostics)."""
         if not self.pending:
             return None
-        seq = min(self.pending)
+        seq = self._oldest()
         return seq, [r for r in self.required if r not in self.pending[seq]]

@@ -36,6 +36,23 @@ def test_joiner_releases_in_seq_order_whatever_the_arrival_order() -> None:
     assert j.pending == {}
 
 
+def test_joiner_releases_a_whole_fed_history_in_order_and_forgets_what_it_released() -> None:
+    """The catch-up shape: a restarted stage is fed its inputs' whole history (here newest first,
+    every message twice) before its first release; one `pop_ready` gives every seq in order, and
+    the order index (`_heap`) keeps no more than what is pending. (Before the index, the smallest
+    pending seq was a scan per release: 30,000 seqs took 9.4 s, docs/services.md.)"""
+    n = 3000
+    j = SeqJoiner(("frame", "label"), max_pending=10 * n)
+    for seq in reversed(range(n)):
+        for stream in ("label", "frame", "frame"):
+            j.add(stream, seq, f"{stream}{seq}", seq - 1)
+    assert j.duplicates == n and len(j.pending) == n
+    assert [s for s, _ in j.pop_ready()] == list(range(n)) and j.pending == {}
+    assert len(j._heap) <= 1  # the last released seq, dropped at the next look
+    j.add("frame", n, "late", n - 1)  # the stream goes on
+    assert j.head() == (n, {"frame": "late"}) and len(j._heap) == 1
+
+
 def test_joiner_drops_duplicates_and_replays_from_a_restarted_upstream() -> None:
     j = SeqJoiner(("frame",))
     for s in range(5):
