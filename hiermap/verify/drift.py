@@ -157,14 +157,21 @@ class HeadingDrift:
         """Offer one match's measurement wrap(Δθ_odom − θ_T) (rad) of E(s_now) − E(s_then); True when
         accepted (unambiguous prediction, within the gate), then the estimate includes it."""
         mean, std = self.predict(s_now_m, np.array([s_then_m]))
-        mu, sd = float(mean[0]), float(std[0])
-        m = mu + float(wrap_angle(measured_rad - mu))  # the 2π branch nearest the prediction
-        gate = min(self.gate_max_rad, self.gate_sigmas * float(np.sqrt(sd * sd + self.meas_var)))
-        if sd > self.max_std_rad or abs(m - mu) > gate:
+        if not self.accepts(mean, std, np.array([measured_rad]))[0]:
             self.n_refused += 1
             return False
-        self.add_unwrapped(s_now_m, s_then_m, m)
+        mu = float(mean[0])
+        self.add_unwrapped(s_now_m, s_then_m, mu + float(wrap_angle(measured_rad - mu)))
         return True
+
+    def accepts(self, mean: np.ndarray, std: np.ndarray, measured_rad: np.ndarray) -> np.ndarray:
+        """(n,) bool: each measurement (rad) against its prediction (mean, std (n,) rad): informative
+        (std ≤ max_std_rad) and its 2π branch nearest the mean within the gate min(gate_max_rad,
+        gate_sigmas · √(std² + meas_var)). The test of `add`, for all at once
+        (`hiermap.verify.drift_monitor` scores models with it)."""
+        m = mean + wrap_angle(measured_rad - mean)  # the 2π branch nearest the prediction
+        gate = np.minimum(self.gate_max_rad, self.gate_sigmas * np.sqrt(std * std + self.meas_var))
+        return (std <= self.max_std_rad) & (np.abs(m - mean) <= gate)
 
     def add_unwrapped(self, s_now_m: float, s_then_m: float, drift_rad: float) -> None:
         """Add one measurement of E(s_now) − E(s_then) = drift_rad (rad, its 2π branch already chosen,

@@ -42,7 +42,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hiermap.se2 import relative, wrap_angle
+from hiermap.se2 import relative
 from hiermap.verify.config import VerifyConfig
 from hiermap.verify.drift_branches import DriftHypotheses
 from hiermap.verify.factors import position_tolerance_m
@@ -111,8 +111,8 @@ class MonitoredDrift(DriftHypotheses):
         return took
 
     def explained(self, model: DriftHypotheses, offers: list[Offer]) -> int:
-        """Offers whose measurement `model` predicts informatively and within its gate (min(gate_max_rad,
-        gate_sigmas · √(std² + meas_var))) and, with a judge, whose position the judge finds consistent
+        """Offers whose measurement `model` predicts informatively and within its gate (the test of
+        `HeadingDrift.add`: `accepts`) and, with a judge, whose position the judge finds consistent
         with the model."""
         h = model.best
         if not offers:
@@ -120,9 +120,7 @@ class MonitoredDrift(DriftHypotheses):
         pred = [model.predict(o.s_now_m, np.array([o.s_then_m])) for o in offers]
         mean = np.array([float(m[0]) for m, _ in pred])
         std = np.array([float(sd[0]) for _, sd in pred])
-        meas = np.array([o.measured_rad for o in offers])
-        gate = np.minimum(h.gate_max_rad, h.gate_sigmas * np.sqrt(std * std + h.meas_var))
-        ok = (std <= h.max_std_rad) & (np.abs(wrap_angle(meas - mean)) <= gate)
+        ok = h.accepts(mean, std, np.array([o.measured_rad for o in offers]))
         if self.judge is not None and ok.any():
             ok &= np.asarray(self.judge(model, offers, std), bool)
         return int(ok.sum())
