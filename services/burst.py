@@ -3,7 +3,8 @@
 The verify stage (services/verify.py) asks it before each seq (its `ready` rule): during a replay
 faster than real time, or a catch-up, verify receives and validates but does not run its ICP in the
 idle gaps of the frame → belief path, and works the queue off once the burst ends (docs/services.md,
-"Verify holds bursts"). Arrivals are timed when the runtime takes them from the inbox.
+"Verify holds bursts"). An arrival is timed when the stage validates it, as the runtime takes it
+from the inbox (a stage that was starved drains a clump at once: a hold of at most window/above_hz).
 """
 
 from __future__ import annotations
