@@ -8,6 +8,9 @@ offline runner on the same recording in the same run.
 3. latency: a fresh system, the ingest at a fixed `--hz` (75 by default) → p50/p99 of ingest
    publish → belief received, both stamped by the ingest's monotonic clock.
 
+Each run also reports the machine beside the system (`services.hoststat`: other processes' CPU and
+the hypervisor's steal, as shares of the machine), so a busy run is told from a quiet one.
+
 The verify stage trails the beliefs (off the hot path, its own table): in both runs the bench waits
 for its last verification and reports its frames/s, its tail after the last belief, its largest lag
 in frames, its diag latency and its `Verifier.step` cost per frame (`verify_figures`). The targets
@@ -25,6 +28,7 @@ import time
 from typing import Any
 
 from services.catalog import PIPELINE
+from services.hoststat import HostCpu, host_shares
 from services.launcher import child_env, start_system
 
 TARGETS = {"throughput_fps": 1000.0, "latency_p50_ms": 5.0, "latency_p99_ms": 20.0, "ratio": 0.5}
@@ -85,6 +89,7 @@ def distributed(
     the whole recording), so the figures are the steady-state cost of pushing frames through."""
     with start_system(["ugv1"], services=services) as system:
         before = cpu_snapshot(system)
+        host0, start = HostCpu.read(), dict(before)
         system.start_service(
             "ingest", "ugv1", ["--replay", recording, "--wait-for", ",".join(services), *args]
         )
@@ -95,7 +100,7 @@ def distributed(
         obs.wait_for(
             lambda: obs.counter("ugv1/ingest", "done", 0) == 1, timeout_s, "ingest done", system.group.check
         )
-        after = cpu_snapshot(system)
+        after, host1 = cpu_snapshot(system), HostCpu.read()
         d = obs.diag["ugv1/ingest"]
         # the final diag is published at once when done; its latency stats cover the last 2000 frames
         frames = int(d.counters["frames"])
@@ -113,6 +118,9 @@ def distributed(
             "latency_count": d.latency_count,
             "cpu_ms_per_frame": cpu,
             "cpu_ms_per_frame_total": sum(v for k, v in cpu.items() if not k.endswith("/verify")),
+            # the machine beside the system, from the ingest's start to its end (every process counted
+            # from its start, the ingest's start-up too): was it a quiet run?
+            "host": host_shares(host0, host1, sum(after[n] - start.get(n, 0.0) for n in after)),
         }
         if "verify" in services:
             result["verify"] = verify_figures(system, int(d.counters["last_frame_seq"]), frames, timeout_s)
@@ -210,7 +218,25 @@ def run_bench(
     if "verify" in thr and "verify" in lat:
         console.print(verify_table(thr["verify"], lat["verify"], hz))
     console.print(cpu_table(thr, off_hot))
+    console.print(host_line(thr["host"], lat["host"], hz))
     return result
+
+
+BUSY_PCT = 10.0  # others or steal above this share of the machine: the figures are not a quiet run's
+
+
+def host_line(thr: dict[str, float], lat: dict[str, float], hz: float) -> str:
+    """One line on the machine beside the system in both runs (`services.hoststat`), with a warning
+    when it was busy."""
+    def part(h: dict[str, float]) -> str:
+        return f"other processes {h['others_pct']:.0f} %, stolen by the hypervisor {h['steal_pct']:.0f} %"
+
+    line = f"machine during the runs (share of {os.cpu_count()} CPUs): --rate max: {part(thr)}; " \
+        f"{hz:g} Hz: {part(lat)}"
+    if any(h[k] > BUSY_PCT for h in (thr, lat) for k in ("others_pct", "steal_pct")):
+        line += f"\n[yellow]busy machine (> {BUSY_PCT:g} %): these are not quiet-machine figures; " \
+            "rerun when nothing else runs[/yellow]"
+    return line
 
 
 def cpu_table(thr: dict[str, Any], off_hot: dict[str, float]) -> Any:

@@ -66,6 +66,31 @@ def test_process_cpu_counts_this_process_and_nothing_for_a_gone_pid() -> None:
     assert ms == {"a": 5.0, "b": 0.0, "c": 2.0}
 
 
+def test_host_shares_split_the_machine_into_others_and_steal(tmp_path: Path) -> None:
+    """`services.hoststat` from two synthetic /proc/stat readings: busy = user + nice + system + irq
+    + softirq; what the measured processes did not use is `others`, as a share of CPUs × wall time;
+    a machine without /proc/stat gives NaN, not a crash."""
+    import dataclasses
+    import math
+
+    import pytest
+
+    from services.hoststat import _CLK_TCK, HostCpu, host_shares
+
+    def reading(user: int, nice: int, steal: int, t_s: float) -> HostCpu:
+        stat = tmp_path / "stat"
+        stat.write_text(f"cpu  {user} {nice} 10 500 3 1 2 {steal} 0 0\ncpu0 0 0 0 0 0 0 0 0 0 0\n")
+        return dataclasses.replace(HostCpu.read(str(stat)), n_cpus=2, t_s=t_s)
+
+    a, b = reading(100, 50, 7, 0.0), reading(100 + 2 * _CLK_TCK, 50 + _CLK_TCK, 7 + _CLK_TCK // 2, 2.0)
+    assert a.busy_s == (100 + 50 + 10 + 1 + 2) / _CLK_TCK
+    shares = host_shares(a, b, ours_cpu_s=2.0)  # 3 s busy in 4 CPU·s, 2 of them ours
+    assert shares == pytest.approx({"others_pct": 25.0, "steal_pct": 12.5, "wall_s": 2.0})
+    assert host_shares(a, b, ours_cpu_s=5.0)["others_pct"] == 0.0  # tick rounding never goes below 0
+    gone = HostCpu.read(str(tmp_path / "missing"))
+    assert math.isnan(gone.busy_s) and math.isnan(host_shares(gone, gone, 0.0)["others_pct"])
+
+
 def test_bench_pipeline_prints_the_cpu_table_of_every_process() -> None:
     """`hiermap bench pipeline` end to end on 80 ACES frames: the JSON carries the CPU ms per frame
     of every process of the --rate max run (router, each stage, the ingest, the launcher), summed
@@ -86,3 +111,6 @@ def test_bench_pipeline_prints_the_cpu_table_of_every_process() -> None:
     assert all(v >= 0 for v in cpu.values()) and cpu["ugv1/eigenspace"] > 0, cpu
     total = data["throughput"]["cpu_ms_per_frame_total"]
     assert abs(total - sum(v for k, v in cpu.items() if k != "ugv1/verify")) < 1e-9
+    for run in ("throughput", "latency"):  # the machine beside the system, in both runs
+        host = data[run]["host"]
+        assert 0 <= host["others_pct"] <= 100 and 0 <= host["steal_pct"] <= 100 and host["wall_s"] > 0
