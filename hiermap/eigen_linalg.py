@@ -1,6 +1,7 @@
-"""Dense linear algebra of the eigenspace rebuild (thesis §3.4, eq 3.10–3.11): the λ leading
-eigenpairs of the d×d scatter with deterministic signs, and the growing row buffers of the running
-sums (`hiermap.eigenspace`).
+"""Dense linear algebra of the eigenspace rebuild (thesis §3.4, eq 3.10–3.11, 3.21): the λ leading
+eigenpairs of the d×d scatter with deterministic signs, the packed upper triangles of the submaps'
+scatters and their Frobenius products with UUᵀ, and the growing row buffers of the running sums
+(`hiermap.eigenspace`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,22 @@ def top_eigh(C_lower: np.ndarray, lam: int) -> tuple[np.ndarray, np.ndarray]:
                              driver="evx")
 
 
+def leading_basis(C_lower: np.ndarray, n_components: int) -> tuple[np.ndarray, np.ndarray]:
+    """The model's basis from a symmetric (d, d) matrix, lower triangle read (Fortran order;
+    overwritten): eigenvalues (λ,) descending and clamped at 0, eigenvectors (d, λ) with
+    `sign_fix` signs; when d < λ = n_components, padded with zero directions and eigenvalues."""
+    d = C_lower.shape[0]
+    lam = min(n_components, d)
+    evals, U = top_eigh(C_lower, lam)
+    order = np.argsort(evals)[::-1]
+    U = sign_fix(U[:, order])
+    evals = np.maximum(evals[order], 0.0)
+    if lam < n_components:  # fewer beams than λ
+        U = np.hstack([U, np.zeros((d, n_components - lam))])
+        evals = np.concatenate([evals, np.zeros(n_components - lam)])
+    return evals, U
+
+
 def put_row(buf: np.ndarray, k: int, row: np.ndarray) -> np.ndarray:
     """Write row k of a growing (capacity, width) buffer, doubling the capacity when full.
 
@@ -46,3 +63,34 @@ def put_row(buf: np.ndarray, k: int, row: np.ndarray) -> np.ndarray:
         buf = grown
     buf[k] = row
     return buf
+
+
+class SymPacking:
+    """Row-major packed upper triangle of symmetric (d, d) matrices: d(d+1)/2 entries, (i, j) with
+    i ≤ j. `pack_centred` stores a submap's centred scatter M = S2 − f·m mᵀ; `frobenius_weights`
+    turns P into the vector p with ⟨M, P⟩_F = packed(M) · p (off-diagonal entries doubled), so the
+    spreads of every submap are one mat-vec (eq 3.21)."""
+
+    def __init__(self, d: int) -> None:
+        iu, ju = np.triu_indices(d)
+        self.d = d
+        self.rows, self.cols = iu, ju
+        self._flat_f = iu + ju * d  # (i, j) in a Fortran-ordered matrix's flat view
+        self._flat_c = iu * d + ju  # and in a C-ordered one
+        self._diag = np.flatnonzero(iu == ju)
+
+    @property
+    def size(self) -> int:
+        return self.rows.shape[0]
+
+    def pack_centred(self, S2_upper: np.ndarray, f: int, m: np.ndarray) -> np.ndarray:
+        """(d(d+1)/2,) packed S2 − f·m mᵀ, S2 Fortran-ordered with its upper triangle right (its flat
+        view is free); the same elementwise operations as the full d×d form, so the same values."""
+        return S2_upper.ravel(order="F")[self._flat_f] - f * (m[self.rows] * m[self.cols])
+
+    def frobenius_weights(self, P: np.ndarray) -> np.ndarray:
+        """(d(d+1)/2,) packed upper triangle of a symmetric C-ordered P, off-diagonal entries doubled."""
+        p = np.take(P.ravel(), self._flat_c)
+        p *= 2.0
+        p[self._diag] = np.diag(P)
+        return p

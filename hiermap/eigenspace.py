@@ -34,7 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.linalg.blas import dsyr
 
 from hiermap.alignment import AlignmentConfig, ViewpointAligner
-from hiermap.eigen_linalg import put_row, sign_fix, top_eigh
+from hiermap.eigen_linalg import SymPacking, leading_basis, put_row
 from hiermap.segmentation import FrameRejected, check_frame
 from hiermap.types import EigenFrame, EigenModel, Frame, Label
 from hiermap.wavelet import clean_ranges
@@ -74,8 +74,7 @@ class Eigenspace:
         self._counts: list[int] = []
         self._means: list[np.ndarray] = []
         self._scatter = np.zeros((0, 0), np.float32)  # (capacity, d(d+1)/2) packed M_i
-        # (rows, cols, flat index in Fortran order, in C order, positions of the diagonal) of the packing
-        self._packing: tuple[np.ndarray, ...] = ()
+        self._packing: SymPacking | None = None
         self._node_id = -1
         self._node_n = 0
         self._ex_nodes: list[int] = []
@@ -127,9 +126,8 @@ class Eigenspace:
         """
         check_frame(frame, self._last_seq, self._d)
         s = self._appearance(frame)
-        model = None
-        if self._pending is not None:
-            model = dataclasses.replace(self._pending, seq=int(frame.seq))
+        pending = self._pending
+        model = dataclasses.replace(pending, seq=int(frame.seq)) if pending is not None else None
         lam = self.cfg.n_components
         w = self._U.T @ (s - self._mean) if self._version > 0 else np.zeros(lam)
         return EigenFrame(seq=int(frame.seq), model_version=self._version, w=w), model
@@ -194,10 +192,8 @@ class Eigenspace:
         d = s.shape[0]
         self._d, self._K = d, s.copy()
         self._S1, self._S2 = np.zeros(d), np.zeros((d, d), order="F")
-        iu, ju = np.triu_indices(d)  # row-major packed upper triangle (the scatter rows' layout)
-        diag_pos = np.flatnonzero(iu == ju)
-        self._packing = (iu, ju, iu + ju * d, iu * d + ju, diag_pos)
-        self._scatter = np.zeros((8, d * (d + 1) // 2), np.float32)
+        self._packing = SymPacking(d)  # the scatter rows' layout
+        self._scatter = np.zeros((8, self._packing.size), np.float32)
         self._ex = np.zeros((64, d), np.float32)
         self._node_means = np.zeros((64, d))
 
@@ -215,10 +211,7 @@ class Eigenspace:
     def _close_submap(self) -> None:
         f, S1, S2 = self._cur_n, self._cur_S1, self._cur_S2
         m = S1 / f
-        iu, ju, flat_f, _, _ = self._packing
-        # M_i = S2 − f·m mᵀ on the packed upper triangle only (S2 is Fortran-ordered, so its flat view
-        # is free); the same elementwise operations as the full d×d form, so the same values.
-        packed = S2.ravel(order="F")[flat_f] - f * (m[iu] * m[ju])
+        packed = self._packing.pack_centred(S2, f, m)  # M_i = S2 − f·m mᵀ, upper triangle only
         self._scatter = put_row(self._scatter, len(self._ids), packed)
         self._ids.append(self._cur_id)
         self._counts.append(f)
@@ -228,7 +221,7 @@ class Eigenspace:
         self._S2 += S2
 
     def _rebuild(self, seq: int) -> EigenModel:
-        d, n = self._d, self._n
+        n = self._n
         m = self._S1 / n
         # C = Σs's'ᵀ/n − m'm'ᵀ, of which only the upper triangle is right (the sums keep no lower one).
         # LAPACK reads only the lower triangle of its argument (lower=True) and Cᵀ's lower triangle is
@@ -236,31 +229,18 @@ class Eigenspace:
         # symmetric, so its transpose keeps both operands of the subtraction in Fortran order.
         Cu = self._S2 / n
         Cu -= np.outer(m, m).T
-        lam = min(self.cfg.n_components, d)
-        evals, U = top_eigh(Cu.T, lam)
-        order = np.argsort(evals)[::-1]
-        U = sign_fix(U[:, order])
-        evals = np.maximum(evals[order], 0.0)
-        if lam < self.cfg.n_components:  # fewer beams than λ: pad with zero directions
-            U = np.hstack([U, np.zeros((d, self.cfg.n_components - lam))])
-            evals = np.concatenate([evals, np.zeros(self.cfg.n_components - lam)])
+        evals, U = leading_basis(Cu.T, self.cfg.n_components)
         self._mean, self._U = m + self._K, U
         self._version += 1
         k = len(self._ids)
-        P = U @ U.T
-        _, _, _, flat_c, diag_pos = self._packing
-        P2 = np.take(P.ravel(), flat_c)  # packed upper triangle of P, off-diagonal entries doubled
-        P2 *= 2.0
-        P2[diag_pos] = np.diag(P)
+        P2 = self._packing.frobenius_weights(U @ U.T)
         counts = np.asarray(self._counts, np.int64)
         tr = (self._scatter[:k] @ P2.astype(np.float32)).astype(np.float64) if k else np.zeros(0)
         spreads = np.where(counts > 1, np.maximum(tr, 0.0) / np.maximum(counts - 1, 1), 0.0)
         means = (np.asarray(self._means) - self._mean) @ U
         node_means = (self._node_means[: len(self._node_ids)] - self._mean) @ U
         k_ex = len(self._ex_nodes)
-        ex_w = None
-        if k_ex:
-            ex_w = (self._ex[:k_ex] @ U.astype(np.float32)).astype(np.float64) - self._mean @ U
+        ex_w = (self._ex[:k_ex] @ U.astype(np.float32)).astype(np.float64) - self._mean @ U if k_ex else None
         return EigenModel(version=self._version, seq=seq, mean=self._mean.copy(), basis=U.copy(),
                           submap_ids=np.asarray(self._ids, np.int64), submap_means=means,
                           submap_spreads=spreads, submap_counts=counts, eigenvalues=evals,

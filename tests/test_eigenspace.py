@@ -169,6 +169,30 @@ def test_top_eigh_is_the_leading_eigenpairs_on_both_branches(d: int) -> None:
     assert np.array_equal(w, w2) and np.array_equal(U, U2)  # deterministic
 
 
+def test_sym_packing_gives_the_frobenius_product_and_leading_basis_pads_and_orders() -> None:
+    """`SymPacking`: packed(S2 − f·m mᵀ) · weights(P) = ⟨M, P⟩_F for a scatter whose lower triangle is
+    garbage (only the upper one is read), as the spreads of eq 3.21 need; `leading_basis`: descending,
+    non-negative eigenvalues, and zero directions when λ > d."""
+    from hiermap.eigen_linalg import SymPacking, leading_basis
+
+    rng = np.random.default_rng(11)
+    d, f = 7, 5
+    X = rng.standard_normal((f, d))
+    m = X.mean(0)
+    S2 = np.asfortranarray(np.triu(X.T @ X) + np.tril(rng.standard_normal((d, d)), -1))
+    A = rng.standard_normal((d, d))
+    P = A + A.T
+    pk = SymPacking(d)
+    assert pk.size == d * (d + 1) // 2
+    M = X.T @ X - f * np.outer(m, m)
+    assert pk.pack_centred(S2, f, m) @ pk.frobenius_weights(P) == pytest.approx(np.sum(M * P), rel=1e-12)
+    C = np.asfortranarray(np.cov(X.T))
+    evals, U = leading_basis(C.copy(order="F"), 10)
+    assert evals.shape == (10,) and U.shape == (d, 10)
+    assert np.all(np.diff(evals) <= 0) and np.all(evals >= 0) and not U[:, d:].any() and not evals[d:].any()
+    np.testing.assert_allclose(C @ U[:, :d], U[:, :d] * evals[:d], atol=1e-10)
+
+
 def test_project_changes_nothing_and_absorb_delivers_the_rebuild_with_the_next_frame() -> None:
     """`project` then `absorb` is `step`; `project` alone (repeated, or never followed by `absorb`)
     leaves no trace, even with the stateful viewpoint aligner; the model rebuilt at a submap shift

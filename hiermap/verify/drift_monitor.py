@@ -67,13 +67,14 @@ class MonitoredDrift(DriftHypotheses):
     """`DriftHypotheses` whose hypothesis is tested online (CUSUM over refusals) and re-fitted on alarm.
 
     p_refuse_ok / p_refuse_wrong: refusal probability of an informative confident match under a
-    correct / a wrong model; false_alarm: α (threshold ln(1/α)); history: offers kept for the re-fit.
+    correct / a wrong model; false_alarm: α (threshold ln(1/α)); history: offers kept for the re-fit;
+    judge: independent (position) evidence for the re-fit's comparison (None: heading alone).
     The other arguments are `DriftHypotheses`'s.
     """
 
     def __init__(self, max_hypotheses: int = 5, p_refuse_ok: float = 0.25, p_refuse_wrong: float = 0.75,
                  false_alarm: float = 0.01, history: int = 400, margin: int = 1,
-                 **kwargs: float | str) -> None:
+                 judge: Judge | None = None, **kwargs: float | str) -> None:
         if not (0.0 < p_refuse_ok < p_refuse_wrong < 1.0):
             raise ValueError(f"need 0 < p_refuse_ok ({p_refuse_ok}) < p_refuse_wrong ({p_refuse_wrong}) < 1")
         if not (0.0 < false_alarm < 1.0) or history < 1:
@@ -88,7 +89,7 @@ class MonitoredDrift(DriftHypotheses):
         self.statistic = 0.0  # S
         self.level = self.threshold  # the current alarm level: h, doubled after each re-fit not taken
         self._offers: list[Offer] = []
-        self.judge: Judge | None = None  # independent (position) evidence for the comparison
+        self.judge = judge
         self._since_zero = 0  # offers (at the end of _offers) since S was last 0
         self.n_alarms = 0
         self.n_switches = 0

@@ -96,12 +96,11 @@ class Verifier:
                 meas_std_rad=cfg.drift_meas_std_rad, max_std_rad=cfg.drift_max_std_rad,
                 gate_max_rad=cfg.drift_gate_rad)
             if cfg.drift_monitor:
-                monitored = MonitoredDrift(
+                self.drift = MonitoredDrift(
                     cfg.drift_hypotheses, p_refuse_ok=cfg.drift_monitor_p0,
                     p_refuse_wrong=cfg.drift_monitor_p1, false_alarm=cfg.drift_monitor_alpha,
-                    history=cfg.drift_monitor_history, margin=cfg.drift_monitor_margin, **drift_args)
-                monitored.judge = PositionJudge(self._codom, cfg)
-                self.drift = monitored
+                    history=cfg.drift_monitor_history, margin=cfg.drift_monitor_margin,
+                    judge=PositionJudge(self._codom, cfg), **drift_args)
             else:
                 self.drift = DriftHypotheses(cfg.drift_hypotheses, **drift_args)
 
