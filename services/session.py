@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
 import zenoh
@@ -53,7 +54,7 @@ def zenoh_config(
         try:
             conf = zenoh.Config.from_file(str(path))
         except Exception as exc:  # zenoh raises ZError with the parser's message
-            raise TransportError(f"zenoh config file {str(path)!r} is invalid: {exc}") from exc
+            raise TransportError(f"zenoh config file {str(path)!r} is invalid: {zenoh_reason(exc)}") from exc
     else:
         conf = zenoh.Config()
     if mode is None and not path:
@@ -81,7 +82,15 @@ def _insert(conf: zenoh.Config, key: str, value: object) -> None:
     try:
         conf.insert_json5(key, json.dumps(value))
     except Exception as exc:
-        raise TransportError(f"zenoh config {key}={value!r} rejected: {exc}") from exc
+        raise TransportError(f"zenoh config {key}={value!r} rejected: {zenoh_reason(exc)}") from exc
+
+
+_RUST_WHERE = re.compile(r"\s+at \S+\.rs:\d+\.?")  # zenoh's " at /root/.cargo/…/orchestrator.rs:447."
+
+
+def zenoh_reason(exc: BaseException) -> str:
+    """A zenoh error's message without the Rust source location it carries (not the user's business)."""
+    return _RUST_WHERE.sub("", str(exc)).rstrip(" .!") or type(exc).__name__
 
 
 def open_session(conf: zenoh.Config) -> zenoh.Session:
@@ -91,6 +100,6 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
     except Exception as exc:
         endpoints = conf.get_json("connect/endpoints")
         raise TransportError(
-            f"cannot open a zenoh session (connect={endpoints}): {exc}. "
+            f"cannot open a zenoh session (connect={endpoints}): {zenoh_reason(exc)}. "
             "Start a router first (`hiermap router`) or pass --connect tcp/HOST:PORT."
         ) from exc

@@ -378,6 +378,7 @@ def test_cli_errors_are_one_line(args: list[str], message: str) -> None:
     )
     assert res.returncode == 2, res.stderr
     assert message in res.stderr and "Traceback" not in res.stderr
+    assert ".rs:" not in res.stderr, res.stderr  # no Rust source locations from zenoh's errors
 
 
 def test_cli_help_teaches() -> None:
