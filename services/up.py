@@ -86,7 +86,7 @@ def run_up(
             system.start_service("crossloc", v, ["--peer", peer, *extra("crossloc", v)])
         system.observer.wait_alive({f"{v}/crossloc" for v, _ in pairs}, 120.0, system.group.check)
         console.print(f"router {system.endpoint}; services up in {time.monotonic() - t_start:.1f} s")
-        wide_console(console).print(status_table(collect_status(system.session, prefix, 1.0)))
+        console.print(status_table(collect_status(system.session, prefix, 1.0)))
         if not replay:
             console.print("no --replay: serving until Ctrl-C")
             while True:
@@ -235,14 +235,6 @@ def summarise(system: System, vehicles: list[str], elapsed_s: float) -> dict[str
     return out
 
 
-def wide_console(console: Any) -> Any:
-    """A console for the tables: at least 132 columns, so a log or a pipe (80 by default) does not
-    fold their headings."""
-    from rich.console import Console
-
-    return Console(stderr=True, width=max(132, console.width))
-
-
 def print_summary(
     summary: dict[str, dict[str, Any]], console: Any, record: str | None, vehicles: list[str]
 ) -> None:
@@ -267,7 +259,7 @@ def print_summary(
         table.add_column(title, justify="right")
     for v, s in summary.items():
         table.add_row(v, *[f"{s[c]:.1f}" if isinstance(s[c], float) else str(s[c]) for c in cols])
-    wide_console(console).print(table)
+    console.print(table)
     for v, s in summary.items():
         console.print(
             f"{v}: {s['frames']} frames, {s['submaps']} submaps, {s['nodes']} nodes; loop closures found: "

@@ -85,8 +85,14 @@ def _register_all() -> None:
 _register_all()
 
 
+PIPE_COLUMNS = "132"  # rich's width when writing to a pipe or a log (its own default is 80)
+
+
 def main() -> None:
     """Console-script entry point: the single error handler of the CLI."""
+    if "COLUMNS" not in os.environ and not (sys.stdout.isatty() or sys.stderr.isatty()):
+        # piped or logged (the README's main job often is): 80 columns fold the tables' headings
+        os.environ["COLUMNS"] = PIPE_COLUMNS
     try:
         rc = app(standalone_mode=False)
         sys.exit(rc if isinstance(rc, int) else 0)
