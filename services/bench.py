@@ -27,11 +27,26 @@ import sys
 import time
 from typing import Any
 
+from hiermap.errors import HiermapError, InputError
 from services.catalog import PIPELINE
+from services.common import replay_info
 from services.hoststat import HostCpu, host_shares
 from services.launcher import child_env, start_system
 
 TARGETS = {"throughput_fps": 1000.0, "latency_p50_ms": 5.0, "latency_p99_ms": 20.0, "ratio": 0.5}
+
+
+def check_replay(recording: str, hz: float | None = None, counts: dict[str, int | None] | None = None
+                 ) -> dict[str, Any]:
+    """Validate a bench's recording, replay rate and frame counts (option name -> value, None: not
+    given) before any process starts: an InputError naming the option and the value. Returns the
+    recording's `recording_info`."""
+    if hz is not None and not hz > 0:
+        raise InputError(f"--hz {hz}: the replay's frame rate must be > 0 (e.g. 75)")
+    for option, n in (counts or {}).items():
+        if n is not None and n < 1:
+            raise InputError(f"{option} {n}: give at least 1 frame")
+    return replay_info(recording, "recording")
 
 
 def offline_fps(recording: str, limit: int | None, verify: bool = True) -> dict[str, float]:
@@ -47,9 +62,10 @@ def offline_fps(recording: str, limit: int | None, verify: bool = True) -> dict[
         "dt = time.perf_counter() - t\n"
         "print(json.dumps({'frames': len(frames), 'seconds': dt, 'fps': len(frames) / dt}))\n"
     )
-    res = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=child_env(), check=True
-    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=child_env())
+    if res.returncode != 0:
+        last = (res.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise HiermapError(f"the offline run of {recording!r} failed (exit {res.returncode}): {last}")
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
@@ -163,6 +179,7 @@ def run_bench(
     from rich.console import Console
     from rich.table import Table
 
+    check_replay(recording, hz=hz, counts={"--latency-frames": latency_frames, "--limit": limit})
     console = Console()
     t0 = time.monotonic()
     off = offline_fps(recording, limit)
@@ -354,6 +371,7 @@ def run_hops(recording: str, hz: float = 75.0, frames: int = 600, as_json: bool 
     from rich.console import Console
     from rich.table import Table
 
+    check_replay(recording, hz=hz, counts={"--frames": frames})
     with tempfile.TemporaryDirectory(prefix="hiermap-hops-") as trace_dir:
         os.environ["HIERMAP_TRACE_DIR"] = trace_dir  # the launcher passes it on to every child
         try:
@@ -379,6 +397,7 @@ def fleet_load(
     """`hiermap bench fleet`: every vehicle replays `recording` at `--rate max` at once through its
     own stages on one router; per vehicle frames/s and lost frames (published by ingest but with no
     belief from bayes, after the replay's end and a settling deadline), plus the aggregate rate."""
+    check_replay(recording, counts={"--limit": limit})
     with start_system(vehicles) as system:
         args = ["--replay", recording, "--wait-for", ",".join(PIPELINE), "--rate", "max"]
         args += ["--limit", str(limit)] if limit else []

@@ -1,4 +1,5 @@
-"""Helpers shared by the stage services: the pipeline config file and the per-vehicle input checks.
+"""Helpers shared by the stage services: the pipeline config file, the recording a command replays,
+and the per-vehicle input checks.
 
 `load_pipeline_config` is how every stage process gets the same `PipelineConfig` as the offline
 runner (`--pipeline-config FILE`, YAML or JSON; no file = the defaults). `VehicleGuard` is the
@@ -17,8 +18,22 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hiermap.errors import ConfigError
+from hiermap.errors import ConfigError, InputError
 from services.wire import Invalid
+
+
+def replay_info(path: str, option: str) -> dict[str, Any]:
+    """`recording_info` of a recording a command is about to replay (before it starts any process):
+    an InputError naming `option` when the file is missing or holds no frames; a file that is not a
+    readable recording raises the reader's RecordingError (it says how to fix it)."""
+    from schemas.recording import recording_info
+
+    if not Path(path).is_file():
+        raise InputError(f"{option} {path!r} does not exist (bundled ones: recordings/*.mcap)")
+    info = recording_info(path)
+    if not info.get("frames"):
+        raise InputError(f"{option} {path!r} holds no frames (`hiermap info {path}` lists its channels)")
+    return info
 
 
 def load_pipeline_config(path: str | None) -> Any:

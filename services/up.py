@@ -17,6 +17,7 @@ from typing import Any
 
 from hiermap.errors import InputError
 from services.catalog import PIPELINE
+from services.common import replay_info
 from services.launcher import System, start_system
 from services.observe import collect_status, status_table
 
@@ -51,11 +52,7 @@ def run_up(
         raise InputError(f"--vehicles {vehicles!r}: give at least one name, e.g. ugv1,ugv2")
     has_image = False
     if replay:
-        from schemas.recording import recording_info
-
-        if not Path(replay).is_file():
-            raise InputError(f"--replay {replay!r} does not exist (bundled ones: recordings/*.mcap)")
-        info = recording_info(replay)
+        info = replay_info(replay, "--replay")
         has_image = bool(info.get("has_image"))
         if timeout_s is None:
             timeout_s = replay_deadline_s(info, rate, hz, limit)

@@ -370,6 +370,12 @@ def test_a_refused_optional_part_is_dropped_unless_its_seq_needs_it() -> None:
         (["service", "segmentation", "--connect", "tcp/127.0.0.1:1"], "cannot open a zenoh session"),
         (["query", "node", "--connect", "tcp/127.0.0.1:1"], "cannot open a zenoh session"),
         (["up", "--replay", "no/such.mcap"], "does not exist"),
+        # the benches check their recording and options before starting any process
+        (["bench", "pipeline", "no/such.mcap"], "recording 'no/such.mcap' does not exist"),
+        (["bench", "pipeline", "recordings/aces.mcap", "--hz", "0"], "--hz 0.0: the replay's frame rate"),
+        (["bench", "pipeline", "recordings/aces.mcap", "--latency-frames", "0"], "--latency-frames 0"),
+        (["bench", "hops", "README.md"], "not a readable MCAP recording"),
+        (["bench", "fleet", "recordings/aces.mcap", "--limit", "0"], "--limit 0: give at least 1 frame"),
     ],
 )
 def test_cli_errors_are_one_line(args: list[str], message: str) -> None:
