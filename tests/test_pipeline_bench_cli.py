@@ -26,6 +26,9 @@ def test_bench_core_bad_option() -> None:
     res = subprocess.run([sys.executable, "-m", "services.cli", "bench", "core", "--stored", "ten"],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "--stored" in res.stderr
+    res = subprocess.run([sys.executable, "-m", "services.cli", "bench", "core", "--stored", "1000,0"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "--stored: 0 stored frames is too few" in res.stderr, res.stderr
 
 
 def test_bench_hops_traces_every_hop_of_a_short_replay() -> None:

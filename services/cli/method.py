@@ -42,6 +42,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         except ValueError:
             raise ConfigError(f"--stored: {stored!r} is not a comma list of frame counts, e.g. 1000,10000") \
                 from None
+        small = [n for n in counts if n < 10]
+        if small:  # fewer frames give fewer than the 5 rebuilds whose median is reported
+            raise ConfigError(f"--stored: {small[0]} stored frames is too few to time a rebuild; give >= 10 "
+                              "per count, e.g. 1000,10000")
         if quick:
             submaps, measure, counts, memory_frames = 30, 200, (500, 1000), min(memory_frames, 2000)
         console = Console()
