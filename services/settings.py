@@ -51,9 +51,14 @@ class ServiceSettings(BaseSettings):
     @field_validator("prefix", "vehicle")
     @classmethod
     def _chunk(cls, value: str) -> str:
-        if not value or not all(c.isalnum() or c in "_-" for c in value):
+        if not is_key_chunk(value):
             raise ValueError(f"{value!r} is not a key chunk ({NAME_HELP})")
         return value
+
+
+def is_key_chunk(value: str) -> bool:
+    """A name that is one key chunk: a vehicle, a prefix (non-empty; letters, digits, '_', '-')."""
+    return bool(value) and all(c.isalnum() or c in "_-" for c in value)
 
 
 def load_settings(cls: type[ServiceSettings], **overrides: object) -> ServiceSettings:

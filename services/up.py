@@ -18,8 +18,10 @@ from typing import Any
 from hiermap.errors import InputError
 from services.catalog import PIPELINE
 from services.common import replay_info
+from services.ingest import IngestSettings
 from services.launcher import System, start_system
 from services.observe import collect_status, status_table
+from services.settings import NAME_HELP, is_key_chunk, load_settings
 
 
 def record_path(record: str, vehicle: str, vehicles: list[str]) -> str:
@@ -50,6 +52,11 @@ def run_up(
     vs = [v.strip() for v in vehicles.split(",") if v.strip()]
     if not vs:
         raise InputError(f"--vehicles {vehicles!r}: give at least one name, e.g. ugv1,ugv2")
+    bad = [v for v in vs if not is_key_chunk(v)]
+    if bad:
+        raise InputError(f"--vehicles: {bad[0]!r} is not a vehicle name ({NAME_HELP}), e.g. ugv1,ugv2")
+    # the ingest's own checks of --rate, --hz, --limit, --window (and --prefix), before any process starts
+    load_settings(IngestSettings, prefix=prefix, rate=rate, hz=hz, limit=limit, window=window)
     has_image = False
     if replay:
         info = replay_info(replay, "--replay")

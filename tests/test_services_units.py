@@ -370,6 +370,10 @@ def test_a_refused_optional_part_is_dropped_unless_its_seq_needs_it() -> None:
         (["service", "segmentation", "--connect", "tcp/127.0.0.1:1"], "cannot open a zenoh session"),
         (["query", "node", "--connect", "tcp/127.0.0.1:1"], "cannot open a zenoh session"),
         (["up", "--replay", "no/such.mcap"], "does not exist"),
+        # up checks its options with the ingest's own settings before starting any process
+        (["up", "--replay", "recordings/aces.mcap", "--rate", "0"], "rate '0' must be 'max' or a positive"),
+        (["up", "--replay", "recordings/aces.mcap", "--limit", "0"], "setting limit=0"),
+        (["up", "--replay", "recordings/aces.mcap", "--vehicles", "ugv1,a b"], "'a b' is not a vehicle name"),
         # the benches check their recording and options before starting any process
         (["bench", "pipeline", "no/such.mcap"], "recording 'no/such.mcap' does not exist"),
         (["bench", "pipeline", "recordings/aces.mcap", "--hz", "0"], "--hz 0.0: the replay's frame rate"),
