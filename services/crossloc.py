@@ -32,7 +32,7 @@ from pydantic import Field, field_validator
 from schemas import messages as m
 from services import wire
 from services.common import VehicleGuard, load_pipeline_config
-from services.settings import NAME_HELP, ServiceSettings
+from services.settings import NAME_HELP, ServiceSettings, is_key_chunk
 from services.stage import Input, StageLogic, StageRuntime
 
 log = logging.getLogger(__name__)
@@ -47,7 +47,7 @@ class CrossLocSettings(ServiceSettings):
     @field_validator("peer")
     @classmethod
     def _peer_chunk(cls, value: str) -> str:
-        if not value or not all(c.isalnum() or c in "_-" for c in value):
+        if not is_key_chunk(value):
             raise ValueError(f"{value!r} is not a key chunk ({NAME_HELP})")
         return value
 
