@@ -4,7 +4,9 @@ offline runner on the same recording in the same run.
 1. offline: `run_batch` over the frames in a child process with the services' environment (one BLAS
    thread), timed around the loop only → frames/s (with and without the verify stage);
 2. throughput: router + stages + recorder as processes, the ingest at `--rate max` (credit window)
-   → frames/s between the first frame published and the last belief received (ingest's clock);
+   → frames/s between the first frame published and the last belief received (ingest's clock; the
+   target's figure), and beside it the rate once the pipeline is filled (after the first tenth of
+   the frames is acknowledged: the start-up's first batches cost 2-3x the steady state);
 3. latency: a fresh system, the ingest at a fixed `--hz` (75 by default) → p50/p99 of ingest
    publish → belief received, both stamped by the ingest's monotonic clock.
 
@@ -121,6 +123,8 @@ def distributed(
         # the final diag is published at once when done; its latency stats cover the last 2000 frames
         frames = int(d.counters["frames"])
         seconds = d.counters["replay_ms"] / 1e3
+        # once filled: the rate over the frames acked after the first tenth (the ingest's clock)
+        steady_s, steady_frames = d.counters.get("steady_ms", -1) / 1e3, d.counters.get("steady_frames", -1)
         cpu = cpu_per_frame(before, after, frames)
         ingest_frames = max(frames - first_belief, 1)  # the ingest's share: frames after its first belief
         cpu["ugv1/ingest"] = (after["ugv1/ingest"] - before["ugv1/ingest"]) * 1e3 / ingest_frames
@@ -128,6 +132,7 @@ def distributed(
             "frames": frames,
             "seconds": seconds,
             "fps": frames / seconds if seconds else 0.0,
+            "steady_fps": steady_frames / steady_s if steady_s > 0 and steady_frames > 0 else 0.0,
             "latency_p50_ms": d.latency_p50_ms,
             "latency_p99_ms": d.latency_p99_ms,
             "latency_max_ms": d.latency_max_ms,
@@ -221,6 +226,8 @@ def run_bench(
         TARGETS["throughput_fps"],
         True,
     )
+    row("  once the pipeline is filled (the last 90 % of the frames; no target)", thr["steady_fps"], 0.0,
+        True)
     row("distributed frame → belief / offline (with verify)", ratio, TARGETS["ratio"], True, "{:.2f}")
     row("distributed frame → belief / offline without verify", ratio_hot, TARGETS["ratio"], True, "{:.2f}")
     row(

@@ -133,6 +133,10 @@ class IngestStage(StageLogic):
         self.latency_ms: list[float] = []
         self.published = 0
         self.done = False
+        # the pipeline is filled once a tenth of the frames is acknowledged: (time, frames acked) then,
+        # for the steady-state rate over the rest of the replay (diag steady_ms / steady_frames)
+        self.fill_count = max(1, len(self.seqs) // 10)
+        self.filled: tuple[float, int] | None = None
         self.rejected: dict[str, int] = {}
         self.trace: HopTrace | None = None  # the runtime's (set in setup; HIERMAP_TRACE_DIR)
 
@@ -167,6 +171,7 @@ class IngestStage(StageLogic):
                 self.acked = seq
                 if self.skipped_above:
                     self.skipped_above = {s for s in self.skipped_above if s > seq}
+                self._note_filled(now)
                 self.cond.notify_all()
 
     def _reject(self, exc: InputError, what: str) -> None:
@@ -204,7 +209,15 @@ class IngestStage(StageLogic):
                 self.skipped_all.add(seq)
                 if seq > self.acked:
                     self.skipped_above.add(seq)
+                self._note_filled(time.monotonic())
                 self.cond.notify_all()
+
+    def _note_filled(self, now: float) -> None:
+        """Remember when the pipeline filled: the first time a tenth of the frames is acked (with cond)."""
+        if self.filled is None:
+            n = self._done_count()
+            if n >= self.fill_count:
+                self.filled = (now, n)
 
     def _done_count(self) -> int:
         """Frames acknowledged: up to the newest belief, plus those dropped above it (call with cond)."""
@@ -284,7 +297,11 @@ class IngestStage(StageLogic):
             with self.cond:
                 while self._done_count() < len(self.seqs) and not self.runtime.stop.is_set():
                     self.cond.wait(0.5)
-            self.replay_ms = int((time.monotonic() - t0) * 1e3)
+            t_end = time.monotonic()
+            self.replay_ms = int((t_end - t0) * 1e3)
+            if self.filled is not None:  # the rate once the pipeline is full: after its first tenth
+                self.steady_ms = int((t_end - self.filled[0]) * 1e3)
+                self.steady_frames = len(self.seqs) - self.filled[1]
             self.done = not self.runtime.stop.is_set()
             log.info("%s/ingest: replay done (%d frames)", s.vehicle, len(self.frames))
         except Exception:
@@ -303,6 +320,8 @@ class IngestStage(StageLogic):
                 last_frame_seq=self.seqs[-1],
                 done=int(self.done),
                 replay_ms=getattr(self, "replay_ms", -1),
+                steady_ms=getattr(self, "steady_ms", -1),
+                steady_frames=getattr(self, "steady_frames", -1),
             )
             d.latency_ms.extend(self.latency_ms)
             d.rejected.update(self.rejected)

@@ -64,6 +64,21 @@ def test_beliefs_and_skip_markers_acknowledge_frames(stage: IngestStage) -> None
     assert stage._done_count() == 26 and stage.skipped_above == set()
 
 
+def test_the_pipeline_is_filled_when_a_tenth_of_the_frames_is_acked() -> None:
+    """The start of the steady-state rate (diag steady_ms / steady_frames): the first time a tenth of
+    the frames is acknowledged, with the count then (a batch may jump past the tenth); set once."""
+    st = IngestStage(IngestSettings(replay=ACES, limit=40), Keys("hiermap", "ugv1"))
+    assert st.fill_count == 4 and st.filled is None
+    st._on_belief(sample(st.keys.belief, _belief(st.seqs[2])))  # 3 of 40 acked
+    assert st.filled is None
+    st._on_belief(sample(st.keys.belief, _belief(st.seqs[6])))  # 7: past the tenth at once
+    assert st.filled is not None and st.filled[1] == 7
+    first = st.filled
+    st._on_skip(sample(st.keys.skip("segmentation"), marker("segmentation", st.seqs[30])))
+    st._on_belief(sample(st.keys.belief, _belief(st.seqs[20])))
+    assert st.filled == first
+
+
 def test_bad_or_foreign_markers_never_release_credit(stage: IngestStage) -> None:
     keys = stage.keys
     before, rejected = stage._done_count(), dict(stage.rejected)
