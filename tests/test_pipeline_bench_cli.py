@@ -117,3 +117,26 @@ def test_bench_pipeline_prints_the_cpu_table_of_every_process() -> None:
     for run in ("throughput", "latency"):  # the machine beside the system, in both runs
         host = data[run]["host"]
         assert 0 <= host["others_pct"] <= 100 and 0 <= host["steal_pct"] <= 100 and host["wall_s"] > 0
+
+
+def test_bench_transport_times_a_burst_through_the_router() -> None:
+    """`hiermap bench transport` end to end: the project's router, one subscriber process, one burst
+    of 4 samples; every sample arrives with a positive latency, in put order; a bad --router-set is a
+    one-line error."""
+    import pytest
+
+    pytest.importorskip("zenoh")
+    cmd = [sys.executable, "-m", "services.cli", "bench", "transport", "--subscribers", "2", "--samples", "4",
+           "--size-bytes", "1000", "--repeat", "1", "--quiet-s", "0", "--json",
+           "--router-set", "transport/link/tx/threads=2"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    data = json.loads(res.stdout[res.stdout.index("{"):])
+    assert data["router_set"] == {"transport/link/tx/threads": 2} and len(data["bursts"]) == 1
+    (burst,) = data["bursts"]
+    assert len(burst["put_ms"]) == 4 and len(burst["recv_ms"]) == 2
+    for per_sub in burst["recv_ms"]:
+        assert len(per_sub) == 4 and all(ms > 0 for ms in per_sub)
+    bad = subprocess.run([sys.executable, "-m", "services.cli", "bench", "transport", "--router-set", "x"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--router-set 'x': give KEY=JSON" in bad.stderr, bad.stderr

@@ -237,6 +237,29 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
         run_hops(recording, hz=hz, frames=frames, as_json=as_json)
 
+    @bench.command("transport")
+    def bench_transport(
+        subscribers: int = typer.Option(3, help="Subscriber processes (FIFO channels, as the stages)."),
+        samples: int = typer.Option(8, help="Samples put at once (BLOCK, reliable)."),
+        size_bytes: int = typer.Option(67_000, help="Bytes per sample (a 64-frame Intel batch: ~67 kB)."),
+        repeat: int = typer.Option(4, help="Bursts, each through a fresh router."),
+        quiet_s: float = typer.Option(1.0, help="Quiet time before each burst, s."),
+        router_set: list[str] | None = typer.Option(
+            None, help="Zenoh config override of the router, KEY=JSON (repeatable)."
+        ),
+        as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    ) -> None:
+        """Zenoh alone: how long a burst takes through the router, as at the start of a --rate max
+        replay. Runs the project's router, SUBSCRIBERS processes and one client that puts SAMPLES at
+        once after QUIET_S of quiet; prints put → recv of the first and last sample per burst.
+
+        Example: hiermap bench transport --subscribers 3 --samples 8 --size-bytes 67000
+        With a router setting: hiermap bench transport --router-set transport/link/tx/threads=4
+        """
+        from services.bench_transport import run_transport
+
+        run_transport(subscribers, samples, size_bytes, repeat, quiet_s, router_set, as_json)
+
     @bench.command("fleet")
     def bench_fleet(
         recording: str = typer.Argument("recordings/intel.mcap", help="Recording every vehicle replays."),

@@ -1,0 +1,168 @@
+"""`hiermap bench transport`: zenoh alone, the burst a `--rate max` replay starts with.
+
+The start of a replay is mostly waiting on the transport (docs/services.md, "The slow host state on
+the final tree"): the ingest puts a window of frame batches at once, and the first samples take
+milliseconds to reach the stages' main loops. This bench reproduces it without hiermap's stages.
+It runs the project's router (`hiermap router`, optionally with zenoh config overrides), a number of
+subscriber processes with FIFO channels (as `services.inbox`), and one client that puts a burst of
+samples at once (BLOCK, reliable, as `services.journal.Output`) after a quiet period. It reports
+put → `recv()` per sample and subscriber. Every subscriber acknowledges a warm-up sample first
+(through a queue, with a deadline) before the quiet period and the burst.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import multiprocessing as mp
+import queue
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from hiermap.errors import InputError
+
+KEY = "hiermap/bench/transport"
+WARM = -1  # the seq of the warm-up samples
+
+
+def _subscriber(endpoint: str, n: int, ready: Any, out: Any) -> None:
+    import zenoh
+
+    from services.session import open_session, zenoh_config
+
+    with open_session(zenoh_config(connect=endpoint)) as session:
+        sub = session.declare_subscriber(KEY, zenoh.handlers.FifoChannel(4096))
+        got: list[tuple[int, float]] = []
+        warm = False
+        while len(got) < n:
+            sample = sub.recv()
+            t = time.monotonic()
+            seq = int.from_bytes(sample.payload.to_bytes()[:8], "little", signed=True)
+            if seq == WARM:
+                if not warm:
+                    warm = True
+                    ready.put(1)
+                continue
+            got.append((seq, t))
+        out.put(got)
+
+
+def burst(endpoint: str, subscribers: int, samples: int, size_bytes: int, quiet_s: float,
+          deadline_s: float = 60.0) -> dict[str, Any]:
+    """One burst through the router at `endpoint`: {"put_ms": per sample, the time its put blocked;
+    "recv_ms": per subscriber, put → recv per sample}, monotonic clock (one for the machine)."""
+    import zenoh
+
+    from services.session import open_session, zenoh_config
+
+    ctx = mp.get_context("spawn")
+    ready, out = ctx.Queue(), ctx.Queue()
+    procs = [ctx.Process(target=_subscriber, args=(endpoint, samples, ready, out), daemon=True)
+             for _ in range(subscribers)]
+    for p in procs:
+        p.start()
+    try:
+        with open_session(zenoh_config(connect=endpoint)) as session:
+            pub = session.declare_publisher(KEY, congestion_control=zenoh.CongestionControl.BLOCK,
+                                            reliability=zenoh.Reliability.RELIABLE)
+            warm = WARM.to_bytes(8, "little", signed=True)
+            acked, end = 0, time.monotonic() + deadline_s
+            while acked < subscribers:  # warm-up until every subscriber got one (condition, deadline)
+                if time.monotonic() > end:
+                    raise InputError(f"bench transport: {subscribers - acked} subscriber(s) got nothing "
+                                     f"in {deadline_s:g} s")
+                pub.put(warm)
+                with contextlib.suppress(queue.Empty):  # none yet: put another warm-up sample
+                    acked += ready.get(timeout=0.05)
+            time.sleep(quiet_s)  # the measured condition: a burst after this much quiet, as a replay's start
+            puts: list[tuple[float, float]] = []
+            pad = b"x" * max(0, size_bytes - 8)
+            for k in range(samples):
+                t0 = time.monotonic()
+                pub.put(k.to_bytes(8, "little", signed=True) + pad)
+                puts.append((t0, time.monotonic()))
+            recv = [out.get(timeout=deadline_s) for _ in procs]
+    finally:
+        for p in procs:
+            p.join(5.0)
+            if p.is_alive():
+                p.kill()
+    return {
+        "put_ms": [(b - a) * 1e3 for a, b in puts],
+        "recv_ms": [[(t - puts[seq][0]) * 1e3 for seq, t in sorted(got)] for got in recv],
+    }
+
+
+def run_transport(subscribers: int = 3, samples: int = 8, size_bytes: int = 67_000, repeat: int = 4,
+                  quiet_s: float = 1.0, router_set: list[str] | None = None,
+                  as_json: bool = False) -> list[dict[str, Any]]:
+    """`repeat` bursts, each through a fresh router (`hiermap router`, `router_set` = zenoh config
+    overrides KEY=JSON); prints a table (or JSON) of the first and last sample's latency."""
+    from services.launcher import ProcessGroup, free_endpoint, wait_port
+
+    if min(subscribers, samples, repeat) < 1 or size_bytes < 8 or quiet_s < 0:
+        raise InputError(f"bench transport: need --subscribers, --samples, --repeat >= 1, --size-bytes >= 8 "
+                         f"and --quiet-s >= 0 (got {subscribers}, {samples}, {repeat}, {size_bytes}, "
+                         f"{quiet_s})")
+    overrides: dict[str, Any] = {}
+    for item in router_set or []:
+        key, sep, value = item.partition("=")
+        try:
+            parsed = json.loads(value)
+        except ValueError:
+            parsed = None
+        if not sep or not key.strip("/") or parsed is None:
+            raise InputError(f"--router-set {item!r}: give KEY=JSON, e.g. transport/link/tx/threads=4")
+        overrides[key.strip("/")] = parsed
+    results = []
+    with tempfile.TemporaryDirectory(prefix="hiermap-transport-") as tmp:
+        config = Path(tmp) / "router.json5"
+        config.write_text(json.dumps(_nested(overrides)))
+        for _ in range(repeat):
+            endpoint = free_endpoint()
+            group = ProcessGroup(Path(tmp))
+            try:
+                group.start("router", ["router", "--listen", endpoint, "--config", str(config)])
+                wait_port(endpoint, 60.0, group.check)
+                results.append(burst(endpoint, subscribers, samples, size_bytes, quiet_s))
+            finally:
+                group.stop_all()
+    _print(results, subscribers, samples, size_bytes, overrides, as_json)
+    return results
+
+
+def _nested(overrides: dict[str, Any]) -> dict[str, Any]:
+    """{"a/b/c": v, "a/d": w} -> {"a": {"b": {"c": v}, "d": w}} (a zenoh config file)."""
+    root: dict[str, Any] = {}
+    for key, value in overrides.items():
+        node = root
+        *parents, leaf = key.split("/")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return root
+
+
+def _print(results: list[dict[str, Any]], subscribers: int, samples: int, size_bytes: int,
+           overrides: dict[str, str], as_json: bool) -> None:
+    if as_json:
+        print(json.dumps({"subscribers": subscribers, "samples": samples, "size_bytes": size_bytes,
+                          "router_set": overrides, "bursts": results}, indent=1))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    title = (f"zenoh burst through the router: {samples} x {size_bytes} B to {subscribers} subscriber(s)"
+             + (f", router {overrides}" if overrides else ""))
+    table = Table(title=title)
+    for col in ("burst", "first sample ms (max over subs)", "last sample ms (max)", "median sample ms",
+                "longest put ms"):
+        table.add_column(col, justify="right")
+    for i, r in enumerate(results, 1):
+        recv = r["recv_ms"]
+        table.add_row(str(i), f"{max(s[0] for s in recv):.1f}", f"{max(s[-1] for s in recv):.1f}",
+                      f"{statistics.median(x for s in recv for x in s):.1f}", f"{max(r['put_ms']):.1f}")
+    Console().print(table)
