@@ -84,7 +84,11 @@ def burst(endpoint: str, subscribers: int, samples: int, size_bytes: int, quiet_
                 t0 = time.monotonic()
                 pub.put(k.to_bytes(8, "little", signed=True) + pad)
                 puts.append((t0, time.monotonic()))
-            recv = [out.get(timeout=deadline_s) for _ in procs]
+            try:
+                recv = [out.get(timeout=deadline_s) for _ in procs]
+            except queue.Empty:
+                raise InputError(f"bench transport: a subscriber did not receive all {samples} samples in "
+                                 f"{deadline_s:g} s") from None
     finally:
         for p in procs:
             p.join(5.0)
