@@ -73,7 +73,6 @@ class SymPacking:
 
     def __init__(self, d: int) -> None:
         iu, ju = np.triu_indices(d)
-        self.d = d
         self.rows, self.cols = iu, ju
         self._flat_f = iu + ju * d  # (i, j) in a Fortran-ordered matrix's flat view
         self._flat_c = iu * d + ju  # and in a C-ordered one

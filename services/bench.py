@@ -32,7 +32,7 @@ from typing import Any
 from hiermap.errors import HiermapError, InputError
 from services.catalog import PIPELINE
 from services.common import replay_info
-from services.hoststat import HostCpu, host_shares
+from services.hoststat import CLK_TCK, HostCpu, host_shares
 from services.launcher import child_env, start_system
 
 TARGETS = {"throughput_fps": 1000.0, "latency_p50_ms": 5.0, "latency_p99_ms": 20.0, "ratio": 0.5}
@@ -79,10 +79,7 @@ def process_cpu_s(pid: int) -> float:
             fields = f.read().rsplit(")", 1)[1].split()
     except OSError:
         return float("nan")
-    return (int(fields[11]) + int(fields[12])) / _CLK_TCK
-
-
-_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
 def cpu_per_frame(before: dict[str, float], after: dict[str, float], frames: int) -> dict[str, float]:

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from hiermap.errors import ConfigError
+from services.session import zenoh_reason
 
 ROUTER_IMAGE = "eclipse/zenoh"
 _ENDPOINT_RE = re.compile(
@@ -315,7 +316,7 @@ class LocalMapper:
         try:
             data = json.loads(str(zenoh.Config.from_file(str(host))))
         except Exception as exc:  # zenoh raises its own ZError
-            raise ConfigError(f"Zenoh config {str(host)!r} does not parse: {exc}") from None
+            raise ConfigError(f"Zenoh config {str(host)!r} does not parse: {zenoh_reason(exc)}") from None
 
         def walk(node: Any, in_endpoints: bool = False) -> Any:
             if isinstance(node, dict):

@@ -13,7 +13,7 @@ import os
 import time
 from dataclasses import dataclass
 
-_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100  # /proc counters' tick, 1/s
 
 
 @dataclass(frozen=True)
@@ -38,8 +38,8 @@ class HostCpu:
             return cls(float("nan"), float("nan"), n_cpus, time.monotonic())
         ticks = [int(x) for x in head[1:9]] + [0] * (9 - len(head))
         user, nice, system, _idle, _iowait, irq, softirq, steal = ticks[:8]
-        busy = (user + nice + system + irq + softirq) / _CLK_TCK
-        return cls(busy, steal / _CLK_TCK, n_cpus, time.monotonic())
+        busy = (user + nice + system + irq + softirq) / CLK_TCK
+        return cls(busy, steal / CLK_TCK, n_cpus, time.monotonic())
 
 
 def host_shares(before: HostCpu, after: HostCpu, ours_cpu_s: float) -> dict[str, float]:

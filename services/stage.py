@@ -429,25 +429,21 @@ class StageRuntime:
                 items.insert(0, woken)
                 n += 1
                 woken = None
-            if n:
-                for item in items:
-                    self._accept(item)
-                self._drain_ready()
-                self.logic.idle(self)
-                self._maybe_resync()
-                self._maybe_diag()
-                continue
-            # a seq still held by a `ready` rule that depends on time is asked again at each tick;
-            # a slice that ended with more ready goes on without waiting
-            more = self._drain_ready() if self.joiner.pending else False
+            for item in items:
+                self._accept(item)
+            # after new input; with none, a seq held by a `ready` rule that depends on time is asked
+            # again at each tick, and a slice that ended with more ready goes on without waiting
+            more = self._drain_ready() if n or self.joiner.pending else False
             self.logic.idle(self)
             self._maybe_resync()
-            self._maybe_repair()
+            if not n:
+                self._maybe_repair()
             self._maybe_diag()
-            if not self.stop.is_set() and not more:
-                woken = inbox.wait(self._wait_stream())
-                if self.batch_s:
-                    self.stop.wait(self.batch_s)
+            if n or more or self.stop.is_set():
+                continue
+            woken = inbox.wait(self._wait_stream())
+            if self.batch_s:
+                self.stop.wait(self.batch_s)
 
     def _wait_stream(self) -> str | None:
         """The input to block on: a part the oldest pending seq lacks (the first), else (complete

@@ -78,15 +78,15 @@ def test_host_shares_split_the_machine_into_others_and_steal(tmp_path: Path) -> 
 
     import pytest
 
-    from services.hoststat import _CLK_TCK, HostCpu, host_shares
+    from services.hoststat import CLK_TCK, HostCpu, host_shares
 
     def reading(user: int, nice: int, steal: int, t_s: float) -> HostCpu:
         stat = tmp_path / "stat"
         stat.write_text(f"cpu  {user} {nice} 10 500 3 1 2 {steal} 0 0\ncpu0 0 0 0 0 0 0 0 0 0 0\n")
         return dataclasses.replace(HostCpu.read(str(stat)), n_cpus=2, t_s=t_s)
 
-    a, b = reading(100, 50, 7, 0.0), reading(100 + 2 * _CLK_TCK, 50 + _CLK_TCK, 7 + _CLK_TCK // 2, 2.0)
-    assert a.busy_s == (100 + 50 + 10 + 1 + 2) / _CLK_TCK
+    a, b = reading(100, 50, 7, 0.0), reading(100 + 2 * CLK_TCK, 50 + CLK_TCK, 7 + CLK_TCK // 2, 2.0)
+    assert a.busy_s == (100 + 50 + 10 + 1 + 2) / CLK_TCK
     shares = host_shares(a, b, ours_cpu_s=2.0)  # 3 s busy in 4 CPU·s, 2 of them ours
     assert shares == pytest.approx({"others_pct": 25.0, "steal_pct": 12.5, "wall_s": 2.0})
     assert host_shares(a, b, ours_cpu_s=5.0)["others_pct"] == 0.0  # tick rounding never goes below 0
