@@ -1,8 +1,10 @@
 """`hiermap bench transport`: zenoh alone, the burst a `--rate max` replay starts with.
 
-The start of a replay is mostly waiting on the transport (docs/services.md, "The slow host state on
-the final tree"): the ingest puts a window of frame batches at once, and the first samples take
-milliseconds to reach the stages' main loops. This bench reproduces it without hiermap's stages.
+At the start of a replay the ingest puts a window of frame batches at once, and the first samples
+took up to tens of milliseconds to reach the stages' main loops: zenoh's implicit shared memory,
+which the project's sessions now turn off (services/session.py; docs/services.md, "Shared memory
+off"). This bench reproduces such a burst without hiermap's stages, `--set
+transport/shared_memory/enabled=true` as it was before.
 It runs the project's router (`hiermap router`, optionally with zenoh config overrides), a number of
 subscriber processes with FIFO channels (as `services.inbox`), and one client that puts a burst of
 samples at once (BLOCK, reliable, as `services.journal.Output`) after a quiet period. It reports
@@ -23,17 +25,16 @@ from pathlib import Path
 from typing import Any
 
 from hiermap.errors import InputError
+from services.session import open_session, parse_overrides, zenoh_config
 
 KEY = "hiermap/bench/transport"
 WARM = -1  # the seq of the warm-up samples
 
 
-def _subscriber(endpoint: str, n: int, ready: Any, out: Any) -> None:
+def _subscriber(endpoint: str, n: int, ready: Any, out: Any, overrides: dict[str, Any]) -> None:
     import zenoh
 
-    from services.session import open_session, zenoh_config
-
-    with open_session(zenoh_config(connect=endpoint)) as session:
+    with open_session(zenoh_config(connect=endpoint, overrides=overrides)) as session:
         sub = session.declare_subscriber(KEY, zenoh.handlers.FifoChannel(4096))
         got: list[tuple[int, float]] = []
         warm = False
@@ -51,21 +52,21 @@ def _subscriber(endpoint: str, n: int, ready: Any, out: Any) -> None:
 
 
 def burst(endpoint: str, subscribers: int, samples: int, size_bytes: int, quiet_s: float,
-          deadline_s: float = 60.0) -> dict[str, Any]:
+          deadline_s: float = 60.0, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """One burst through the router at `endpoint`: {"put_ms": per sample, the time its put blocked;
-    "recv_ms": per subscriber, put → recv per sample}, monotonic clock (one for the machine)."""
+    "recv_ms": per subscriber, put → recv per sample}, monotonic clock (one for the machine).
+    `overrides`: zenoh config settings of the clients' sessions (the subscribers' and the putter's)."""
     import zenoh
 
-    from services.session import open_session, zenoh_config
-
+    overrides = overrides or {}
     ctx = mp.get_context("spawn")
     ready, out = ctx.Queue(), ctx.Queue()
-    procs = [ctx.Process(target=_subscriber, args=(endpoint, samples, ready, out), daemon=True)
+    procs = [ctx.Process(target=_subscriber, args=(endpoint, samples, ready, out, overrides), daemon=True)
              for _ in range(subscribers)]
     for p in procs:
         p.start()
     try:
-        with open_session(zenoh_config(connect=endpoint)) as session:
+        with open_session(zenoh_config(connect=endpoint, overrides=overrides)) as session:
             pub = session.declare_publisher(KEY, congestion_control=zenoh.CongestionControl.BLOCK,
                                             reliability=zenoh.Reliability.RELIABLE)
             warm = WARM.to_bytes(8, "little", signed=True)
@@ -102,65 +103,46 @@ def burst(endpoint: str, subscribers: int, samples: int, size_bytes: int, quiet_
 
 def run_transport(subscribers: int = 3, samples: int = 8, size_bytes: int = 67_000, repeat: int = 4,
                   quiet_s: float = 1.0, router_set: list[str] | None = None,
-                  as_json: bool = False) -> list[dict[str, Any]]:
-    """`repeat` bursts, each through a fresh router (`hiermap router`, `router_set` = zenoh config
-    overrides KEY=JSON); prints a table (or JSON) of the first and last sample's latency."""
+                  as_json: bool = False, every_set: list[str] | None = None) -> list[dict[str, Any]]:
+    """`repeat` bursts, each through a fresh router (`hiermap router`); zenoh config settings
+    KEY=JSON of the router (`router_set`) and of every session, router and clients (`every_set`);
+    prints a table (or JSON) of the first and last sample's latency."""
     from services.launcher import ProcessGroup, free_endpoint, wait_port
 
     if min(subscribers, samples, repeat) < 1 or size_bytes < 8 or quiet_s < 0:
         raise InputError(f"bench transport: need --subscribers, --samples, --repeat >= 1, --size-bytes >= 8 "
                          f"and --quiet-s >= 0 (got {subscribers}, {samples}, {repeat}, {size_bytes}, "
                          f"{quiet_s})")
-    overrides: dict[str, Any] = {}
-    for item in router_set or []:
-        key, sep, value = item.partition("=")
-        try:
-            parsed = json.loads(value)
-        except ValueError:
-            parsed = None
-        if not sep or not key.strip("/") or parsed is None:
-            raise InputError(f"--router-set {item!r}: give KEY=JSON, e.g. transport/link/tx/threads=4")
-        overrides[key.strip("/")] = parsed
+    clients = parse_overrides(every_set or [], "--set")
+    overrides = {**clients, **parse_overrides(router_set or [], "--router-set")}
+    sets = [arg for key, value in overrides.items() for arg in ("--set", f"{key}={json.dumps(value)}")]
     results = []
     with tempfile.TemporaryDirectory(prefix="hiermap-transport-") as tmp:
-        config = Path(tmp) / "router.json5"
-        config.write_text(json.dumps(_nested(overrides)))
         for _ in range(repeat):
             endpoint = free_endpoint()
             group = ProcessGroup(Path(tmp))
             try:
-                group.start("router", ["router", "--listen", endpoint, "--config", str(config)])
+                group.start("router", ["router", "--listen", endpoint, *sets])
                 wait_port(endpoint, 60.0, group.check)
-                results.append(burst(endpoint, subscribers, samples, size_bytes, quiet_s))
+                results.append(burst(endpoint, subscribers, samples, size_bytes, quiet_s, overrides=clients))
             finally:
                 group.stop_all()
-    _print(results, subscribers, samples, size_bytes, overrides, as_json)
+    _print(results, subscribers, samples, size_bytes, overrides, clients, as_json)
     return results
 
 
-def _nested(overrides: dict[str, Any]) -> dict[str, Any]:
-    """{"a/b/c": v, "a/d": w} -> {"a": {"b": {"c": v}, "d": w}} (a zenoh config file)."""
-    root: dict[str, Any] = {}
-    for key, value in overrides.items():
-        node = root
-        *parents, leaf = key.split("/")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = value
-    return root
-
 
 def _print(results: list[dict[str, Any]], subscribers: int, samples: int, size_bytes: int,
-           overrides: dict[str, str], as_json: bool) -> None:
+           overrides: dict[str, Any], clients: dict[str, Any], as_json: bool) -> None:
     if as_json:
         print(json.dumps({"subscribers": subscribers, "samples": samples, "size_bytes": size_bytes,
-                          "router_set": overrides, "bursts": results}, indent=1))
+                          "router_set": overrides, "client_set": clients, "bursts": results}, indent=1))
         return
     from rich.console import Console
     from rich.table import Table
 
     title = (f"zenoh burst through the router: {samples} x {size_bytes} B to {subscribers} subscriber(s)"
-             + (f", router {overrides}" if overrides else ""))
+             + (f", router {overrides}" if overrides else "") + (f", clients {clients}" if clients else ""))
     table = Table(title=title)
     for col in ("burst", "first sample ms (max over subs)", "last sample ms (max)", "median sample ms",
                 "longest put ms"):

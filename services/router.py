@@ -11,6 +11,7 @@ import logging
 import os
 import threading
 from pathlib import Path
+from typing import Any
 
 from services.process import install_stop_handlers, parent_alive
 from services.session import DEFAULT_ENDPOINT, open_session, zenoh_config
@@ -23,12 +24,14 @@ def run_router(
     config_file: str | Path | None = None,
     ready: threading.Event | None = None,
     stop: threading.Event | None = None,
+    overrides: dict[str, Any] | None = None,
 ) -> None:
-    """Serve as the router on `listen` until `stop` is set or the process gets SIGINT/SIGTERM."""
+    """Serve as the router on `listen` until `stop` is set or the process gets SIGINT/SIGTERM;
+    `overrides`: zenoh config key -> value, applied over the file and the defaults."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         install_stop_handlers(stop)
-    conf = zenoh_config(mode="router", listen=listen, config_file=config_file)
+    conf = zenoh_config(mode="router", listen=listen, config_file=config_file, overrides=overrides)
     with open_session(conf) as session:
         log.info("router %s listening on %s", session.zid(), listen)
         print(f"hiermap router listening on {listen}", flush=True)

@@ -254,7 +254,9 @@ def _load(path: Path) -> dict:
     "path", sorted((DEPLOY / "zenoh").glob("**/*.json5")), ids=lambda p: str(p.relative_to(DEPLOY / "zenoh"))
 )
 def test_every_zenoh_config_parses(path: Path) -> None:
-    assert _load(path)["mode"] in ("router", "client")
+    conf = _load(path)
+    assert conf["mode"] in ("router", "client")
+    assert conf["transport"]["shared_memory"]["enabled"] is False  # as the local sessions (session.py)
 
 
 def test_client_configs_match_their_services_and_the_users_file() -> None:

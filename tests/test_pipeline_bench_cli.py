@@ -121,22 +121,24 @@ def test_bench_pipeline_prints_the_cpu_table_of_every_process() -> None:
 
 def test_bench_transport_times_a_burst_through_the_router() -> None:
     """`hiermap bench transport` end to end: the project's router, one subscriber process, one burst
-    of 4 samples; every sample arrives with a positive latency, in put order; a bad --router-set is a
-    one-line error."""
+    of 4 samples; every sample arrives with a positive latency, in put order; --set reaches the router
+    and the clients; a bad --router-set or --set is a one-line error."""
     import pytest
 
     pytest.importorskip("zenoh")
     cmd = [sys.executable, "-m", "services.cli", "bench", "transport", "--subscribers", "2", "--samples", "4",
            "--size-bytes", "1000", "--repeat", "1", "--quiet-s", "0", "--json",
-           "--router-set", "transport/link/tx/threads=2"]
+           "--router-set", "transport/link/tx/threads=2", "--set", "transport/shared_memory/enabled=true"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
     data = json.loads(res.stdout[res.stdout.index("{"):])
-    assert data["router_set"] == {"transport/link/tx/threads": 2} and len(data["bursts"]) == 1
+    assert data["router_set"] == {"transport/link/tx/threads": 2, "transport/shared_memory/enabled": True}
+    assert data["client_set"] == {"transport/shared_memory/enabled": True} and len(data["bursts"]) == 1
     (burst,) = data["bursts"]
     assert len(burst["put_ms"]) == 4 and len(burst["recv_ms"]) == 2
     for per_sub in burst["recv_ms"]:
         assert len(per_sub) == 4 and all(ms > 0 for ms in per_sub)
-    bad = subprocess.run([sys.executable, "-m", "services.cli", "bench", "transport", "--router-set", "x"],
-                         capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "--router-set 'x': give KEY=JSON" in bad.stderr, bad.stderr
+    for option in ("--router-set", "--set"):
+        bad = subprocess.run([sys.executable, "-m", "services.cli", "bench", "transport", option, "x"],
+                             capture_output=True, text=True, timeout=60)
+        assert bad.returncode == 2 and f"{option} 'x': give KEY=JSON" in bad.stderr, bad.stderr

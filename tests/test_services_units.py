@@ -369,6 +369,8 @@ def test_a_refused_optional_part_is_dropped_unless_its_seq_needs_it() -> None:
         (["service", "ingest", "--connect", "tcp/127.0.0.1:1"], "nothing to replay"),
         (["service", "segmentation", "--connect", "tcp/127.0.0.1:1"], "cannot open a zenoh session"),
         (["query", "node", "--connect", "tcp/127.0.0.1:1"], "cannot open a zenoh session"),
+        (["router", "--set", "x"], "--set 'x': give KEY=JSON"),
+        (["router", "--set", "transport/nosuch=1"], "zenoh config transport/nosuch=1 rejected"),
         (["up", "--replay", "no/such.mcap"], "does not exist"),
         # up checks its options with the ingest's own settings before starting any process
         (["up", "--replay", "recordings/aces.mcap", "--rate", "0"], "rate '0' must be 'max' or a positive"),

@@ -16,14 +16,19 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         config: Path | None = typer.Option(
             None, "--config", help="Zenoh JSON5 config (mode is forced to router)."
         ),
+        sets: list[str] = typer.Option(
+            [], "--set", help="One zenoh config setting KEY=JSON over the file and the defaults (repeatable)."
+        ),
     ) -> None:
         """Run the embedded Zenoh router (a Python process in mode "router"; no zenohd needed).
 
         Example: hiermap router --listen tcp/127.0.0.1:7447
+        With a zenoh setting: hiermap router --set transport/link/tx/threads=4
         """
         from services.router import run_router
+        from services.session import parse_overrides
 
-        run_router(listen, config)
+        run_router(listen, config, overrides=parse_overrides(sets, "--set"))
 
     @app.command("service")
     def service(
@@ -247,6 +252,10 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
         router_set: list[str] | None = typer.Option(
             None, help="Zenoh config override of the router, KEY=JSON (repeatable)."
         ),
+        every_set: list[str] | None = typer.Option(
+            None, "--set", help="Zenoh config override of every session, router and clients, KEY=JSON "
+            "(repeatable)."
+        ),
         as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
     ) -> None:
         """Zenoh alone: how long a burst takes through the router, as at the start of a --rate max
@@ -255,10 +264,12 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
 
         Example: hiermap bench transport --subscribers 3 --samples 8 --size-bytes 67000
         With a router setting: hiermap bench transport --router-set transport/link/tx/threads=4
+        With zenoh's shared memory (off in the project's sessions): hiermap bench transport --set
+        transport/shared_memory/enabled=true
         """
         from services.bench_transport import run_transport
 
-        run_transport(subscribers, samples, size_bytes, repeat, quiet_s, router_set, as_json)
+        run_transport(subscribers, samples, size_bytes, repeat, quiet_s, router_set, as_json, every_set)
 
     @bench.command("fleet")
     def bench_fleet(
