@@ -129,7 +129,8 @@ def distributed(
             "frames": frames,
             "seconds": seconds,
             "fps": frames / seconds if seconds else 0.0,
-            "steady_fps": steady_frames / steady_s if steady_s > 0 and steady_frames > 0 else 0.0,
+            # None: every frame was acked with the tenth (a replay too short to have a steady state)
+            "steady_fps": steady_frames / steady_s if steady_s > 0 and steady_frames > 0 else None,
             "latency_p50_ms": d.latency_p50_ms,
             "latency_p99_ms": d.latency_p99_ms,
             "latency_max_ms": d.latency_max_ms,
@@ -223,8 +224,9 @@ def run_bench(
         TARGETS["throughput_fps"],
         True,
     )
-    row("  once the pipeline is filled (the last 90 % of the frames; no target)", thr["steady_fps"], 0.0,
-        True)
+    steady = thr["steady_fps"]
+    table.add_row("  once the pipeline is filled (the last 90 % of the frames; no target)",
+                  "—" if steady is None else f"{steady:.1f}", "—", "—")
     row("distributed frame → belief / offline (with verify)", ratio, TARGETS["ratio"], True, "{:.2f}")
     row("distributed frame → belief / offline without verify", ratio_hot, TARGETS["ratio"], True, "{:.2f}")
     row(

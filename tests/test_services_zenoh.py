@@ -523,7 +523,9 @@ def test_bench_pipeline_smoke() -> None:
     assert res.returncode == 0, res.stderr[-2000:]
     out = json.loads(res.stdout)
     assert out["throughput"]["frames"] == 60 and out["latency"]["latency_count"] >= 29
-    assert out["throughput"]["steady_fps"] > 0  # the rate after the first tenth of the frames is acked
+    # the rate after the first tenth of the frames is acked; None when all 60 were acked with it
+    steady = out["throughput"]["steady_fps"]
+    assert steady is None or steady > 0, steady
     assert out["offline"]["fps"] > 0 and out["ratio"] == pytest.approx(
         out["throughput"]["fps"] / out["offline"]["fps"]
     )
