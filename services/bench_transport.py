@@ -107,7 +107,7 @@ def run_transport(subscribers: int = 3, samples: int = 8, size_bytes: int = 67_0
     """`repeat` bursts, each through a fresh router (`hiermap router`); zenoh config settings
     KEY=JSON of the router (`router_set`) and of every session, router and clients (`every_set`);
     prints a table (or JSON) of the first and last sample's latency."""
-    from services.launcher import ProcessGroup, free_endpoint, wait_port
+    from services.launcher import ProcessGroup, free_endpoint
 
     if min(subscribers, samples, repeat) < 1 or size_bytes < 8 or quiet_s < 0:
         raise InputError(f"bench transport: need --subscribers, --samples, --repeat >= 1, --size-bytes >= 8 "
@@ -122,8 +122,7 @@ def run_transport(subscribers: int = 3, samples: int = 8, size_bytes: int = 67_0
             endpoint = free_endpoint()
             group = ProcessGroup(Path(tmp))
             try:
-                group.start("router", ["router", "--listen", endpoint, *sets])
-                wait_port(endpoint, 60.0, group.check)
+                group.start_router(endpoint, 60.0, sets)
                 results.append(burst(endpoint, subscribers, samples, size_bytes, quiet_s, overrides=clients))
             finally:
                 group.stop_all()

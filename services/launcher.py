@@ -116,6 +116,12 @@ class ProcessGroup:
         log.info("started %s (pid %d): %s", name, proc.pid, " ".join(cmd))
         return child
 
+    def start_router(self, endpoint: str, deadline_s: float, args: list[str] | None = None) -> Child:
+        """`hiermap router --listen endpoint [args]`, returned once it listens (or LaunchError)."""
+        child = self.start("router", ["router", "--listen", endpoint, *(args or [])])
+        wait_port(endpoint, deadline_s, self.check)
+        return child
+
     def check(self) -> None:
         for c in self.children:
             code = c.proc.poll()
@@ -376,8 +382,7 @@ def start_system(
     endpoint = free_endpoint() if listen == "auto" else listen
     group = ProcessGroup(log_dir)
     try:
-        group.start("router", ["router", "--listen", endpoint])
-        wait_port(endpoint, deadline_s, group.check)
+        group.start_router(endpoint, deadline_s)
         with open_session(zenoh_config(connect=endpoint)) as session:
             system = System(endpoint, group, Observer(session, prefix), session, prefix, vehicles)
             for v in vehicles:

@@ -17,7 +17,7 @@ import pytest
 
 from services.catalog import PIPELINE
 from services.compare import diff_outputs, recorded_messages
-from services.launcher import LaunchError, System, start_system, wait_port
+from services.launcher import LaunchError, System, start_system
 from services.observe import collect_status
 
 pytestmark = pytest.mark.zenoh
@@ -32,10 +32,9 @@ def restart_router(system: System, deadline_s: float = 30.0) -> None:
     old.proc.kill()
     old.proc.wait(deadline_s)
     group.children.remove(old)
-    new = group.start("router", ["router", "--listen", system.endpoint])
+    new = group.start_router(system.endpoint, deadline_s)
     group.children.remove(new)
     group.children.insert(0, new)
-    wait_port(system.endpoint, deadline_s, group.check)
 
 
 @pytest.mark.parametrize(
