@@ -19,7 +19,7 @@ from hiermap.errors import InputError
 from services.catalog import PIPELINE
 from services.common import replay_info
 from services.ingest import IngestSettings
-from services.launcher import System, start_system
+from services.launcher import LaunchError, System, start_system
 from services.observe import collect_status, status_table
 from services.settings import NAME_HELP, is_key_chunk, load_settings
 
@@ -150,8 +150,13 @@ def replay_deadline_s(info: dict[str, Any], rate: str, hz: float | None, limit: 
     return paced + 600.0
 
 
+STALL_S = 60.0  # after the replay: nothing journaled and no verification for this long is an error
+
+
 def follow(system: System, vehicles: list[str], timeout_s: float, console: Any) -> None:
-    """Wait (progress bar) until every ingest is done and every recorder holds the last belief."""
+    """Wait (progress bars) until every ingest is done, then until every recorder holds the last
+    belief and, when verify runs, the last verification: verify trails the beliefs (off the hot
+    path; ~100 frames/s on Intel), so its bar goes on after the replay, for as long as it advances."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     obs = system.observer
@@ -173,25 +178,46 @@ def follow(system: System, vehicles: list[str], timeout_s: float, console: Any) 
             return all(obs.counter(f"{v}/ingest", "done", 0) == 1 for v in vehicles)
 
         obs.wait_for(done, timeout_s, "the end of the replay (ingest done)", system.group.check)
-    for v in vehicles:
-        last = obs.counter(f"{v}/ingest", "last_frame_seq")
-        # the verify stage trails the beliefs (off the hot path): wait for its last output too
-        verify = obs.counter(f"{v}/verify", "verify_enabled", 0) == 1
-        for suffix in ("belief", "verify") if verify else ("belief",):
+        waits = []
+        for v in vehicles:
+            last = obs.counter(f"{v}/ingest", "last_frame_seq")
+            verify = obs.counter(f"{v}/verify", "verify_enabled", 0) == 1
+            waits += [(v, suffix, last) for suffix in (("belief", "verify") if verify else ("belief",))]
+            if verify:
+                tasks[f"{v}/verify"] = bar.add_task(f"{v} verifications", total=last + 1)
+        wait_journaled(system, waits, lambda v, n: bar.update(tasks[f"{v}/verify"], completed=n))
 
-            def journaled(v: str = v, last: int = last, suffix: str = suffix) -> bool:
+
+def wait_journaled(system: System, waits: list[tuple[str, str, int]], shown: Any, stall_s: float = STALL_S
+                   ) -> None:
+    """Until the recorder of each (vehicle, suffix, seq) of `waits` journaled that suffix up to seq;
+    `shown(vehicle, n)` gets the verifications published so far. A LaunchError when neither a
+    verification nor a journaled item came for `stall_s` (not a total deadline: a long recording's
+    verify tail takes as long as it takes)."""
+    obs = system.observer
+    pending = list(waits)
+    moved, t_moved = None, time.monotonic()
+    while pending:
+        system.group.check()
+        published = {v: obs.verify_seq.get(v, -1) for v, _s, _l in waits}
+        for v, suffix, last in list(pending):
+            newest = obs.belief_seq.get(v, -1) if suffix == "belief" else published[v]
+            if newest >= last:  # the stage published it: ask the recorder
                 b = obs.history_last(v, suffix)
-                return b is not None and b.seq >= last
-
-            t_end = time.monotonic() + 60.0
-            while not journaled():
-                system.group.check()
-                if time.monotonic() > t_end:
-                    raise InputError(
-                        f"{v}: the recorder did not journal the {suffix} of seq {last} within 60 s"
-                    )
-                with obs.cond:
-                    obs.cond.wait(0.1)
+                if b is not None and b.seq >= last:
+                    pending.remove((v, suffix, last))
+        for v, suffix, last in waits:
+            if suffix == "verify":
+                shown(v, min(last + 1, published[v] + 1))
+        now, state = time.monotonic(), (published, len(pending))
+        if state != moved:
+            moved, t_moved = state, now
+        elif now - t_moved > stall_s:
+            v, suffix, last = pending[0]
+            raise LaunchError(f"{v}: the recorder did not journal the {suffix} of seq {last}, and nothing "
+                              f"moved for {stall_s:g} s (logs: the recorder's and verify's, --log-dir)")
+        with obs.cond:
+            obs.cond.wait(0.1)
 
 
 def summarise(system: System, vehicles: list[str], elapsed_s: float) -> dict[str, dict[str, Any]]:

@@ -7,6 +7,8 @@ import dataclasses
 import json
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -647,3 +649,61 @@ def test_a_chain_that_stays_broken_is_refetched_with_a_growing_interval(monkeypa
         now[0] += 0.5
         rt._maybe_repair()
     assert fetched[n:] == [rt._last_progress + 1.0, rt._last_progress + 2.0]
+
+
+class _JournalObserver:
+    """`wait_journaled`'s view of the network: the newest seqs the stages published and what the
+    recorder journaled. Each of the waiter's polls (`cond.wait`, 0.1 s) lets verify publish `step`
+    more verifications, journaled at once, up to `stuck_at` (a stage that stopped)."""
+
+    def __init__(self, belief: int, verify: int, step: int, stuck_at: int = 10**9):
+        self.belief_seq = {"ugv1": belief}
+        self.verify_seq = {"ugv1": verify}
+        self.step, self.stuck_at = step, stuck_at
+        self.cond = self._Cond(self)
+
+    class _Cond:
+        def __init__(self, obs: _JournalObserver):
+            self.obs, self.real = obs, threading.Condition()
+
+        def __enter__(self) -> _JournalObserver._Cond:
+            self.real.acquire()
+            return self
+
+        def __exit__(self, *exc: object) -> None:
+            self.real.release()
+
+        def wait(self, timeout: float) -> None:
+            self.real.wait(timeout)  # nobody notifies: the waiter's own poll period
+            obs = self.obs
+            obs.verify_seq["ugv1"] = min(obs.verify_seq["ugv1"] + obs.step, obs.stuck_at)
+
+    def history_last(self, vehicle: str, suffix: str) -> Any:
+        seq = self.belief_seq[vehicle] if suffix == "belief" else self.verify_seq[vehicle]
+        return dataclasses.make_dataclass("Item", ["seq"])(seq)
+
+
+class _Group:
+    def check(self) -> None:
+        pass
+
+
+def test_the_verify_tail_after_a_replay_may_take_long_but_not_stall() -> None:
+    """`hiermap up` waits for verify's last verification for as long as verifications come (a long
+    recording's tail takes minutes; it used to fail after 60 s in all), shows them in a bar, and
+    fails with a one-line LaunchError only when nothing moved for the stall time."""
+    from services.launcher import LaunchError
+    from services.up import wait_journaled
+
+    system = dataclasses.make_dataclass("System", ["observer", "group"])
+    waits = [("ugv1", "belief", 99), ("ugv1", "verify", 99)]
+    shown: list[int] = []
+    obs = _JournalObserver(belief=99, verify=9, step=10)
+    t0 = time.monotonic()
+    wait_journaled(system(obs, _Group()), waits, lambda v, n: shown.append(n), stall_s=0.25)
+    assert time.monotonic() - t0 > 0.25  # nine polls of 0.1 s, each with progress: longer than the stall
+    assert shown[0] == 10 and shown[-1] == 100 and shown == sorted(shown)
+    stuck = _JournalObserver(belief=99, verify=9, step=10, stuck_at=49)
+    with pytest.raises(LaunchError, match="journal the verify of seq 99, and nothing moved for 0.25 s"):
+        wait_journaled(system(stuck, _Group()), waits, lambda v, n: None, stall_s=0.25)
+    assert stuck.verify_seq["ugv1"] == 49
