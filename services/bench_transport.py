@@ -130,7 +130,6 @@ def run_transport(subscribers: int = 3, samples: int = 8, size_bytes: int = 67_0
     return results
 
 
-
 def _print(results: list[dict[str, Any]], subscribers: int, samples: int, size_bytes: int,
            overrides: dict[str, Any], clients: dict[str, Any], as_json: bool) -> None:
     if as_json:
