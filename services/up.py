@@ -270,7 +270,9 @@ def print_summary(
 ) -> None:
     from rich.table import Table
 
-    table = Table(title="hiermap up: summary")
+    caption = ("frames/s, p50, p99: frame published → belief received (at --rate max they include the "
+               "wait in the credit window; the 75 Hz figures: hiermap bench pipeline)")
+    table = Table(title="hiermap up: summary", caption=caption)
     cols = {
         "frames": "frames",
         "submaps": "submaps",

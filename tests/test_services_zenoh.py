@@ -414,6 +414,7 @@ def test_up_cli_two_vehicles_replays_summarises_and_records(tmp_path, offline_re
     assert "summary" in res.stderr and "ugv2" in res.stderr
     # a pipe is 80 columns wide: the tables get their own width, so no heading or name is folded
     assert "loops confirmed" in res.stderr and "segmentation" in res.stderr and "eigenspace" in res.stderr
+    assert "frame published → belief received" in res.stderr  # what the latency columns measure
     ref = offline_reference(REC, limit)
     assert diff_outputs(ref, recorded_messages(str(out))) == []
     ugv2 = recorded_messages(str(tmp_path / "up-ugv2.mcap"), vehicle="ugv2")
