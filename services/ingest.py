@@ -137,6 +137,7 @@ class IngestStage(StageLogic):
         # for the steady-state rate over the rest of the replay (diag steady_ms / steady_frames)
         self.fill_count = max(1, len(self.seqs) // 10)
         self.filled: tuple[float, int] | None = None
+        self.replay_ms = self.steady_ms = self.steady_frames = -1  # -1 until the replay is done
         self.rejected: dict[str, int] = {}
         self.trace: HopTrace | None = None  # the runtime's (set in setup; HIERMAP_TRACE_DIR)
 
@@ -319,9 +320,9 @@ class IngestStage(StageLogic):
                 dropped_frames=self.dropped,
                 last_frame_seq=self.seqs[-1],
                 done=int(self.done),
-                replay_ms=getattr(self, "replay_ms", -1),
-                steady_ms=getattr(self, "steady_ms", -1),
-                steady_frames=getattr(self, "steady_frames", -1),
+                replay_ms=self.replay_ms,
+                steady_ms=self.steady_ms,
+                steady_frames=self.steady_frames,
             )
             d.latency_ms.extend(self.latency_ms)
             d.rejected.update(self.rejected)
